@@ -1,0 +1,205 @@
+"""``morse.optimize``: the outer loop alone, on a differentiable function of the weights (paper Sec. 5.1).
+
+This is MORSE with the inner RL loop replaced by a known performance function ``f: [lo, hi]^d -> [0, 1]``:
+projected gradient ascent on ``f`` (one evaluation of ``f`` and its gradient per step) plus the exploration
+policy of :mod:`morse.outer.explorer`. Every evaluation of ``f`` counts against ``budget``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from morse.outer.explorer import Decision, Explorer, ExplorerConfig
+from morse.outer.samplers import SAMPLERS, make_sampler
+
+METHODS = ("gradient", "periodic", "morse-paper", "morse")
+_PRESET = {"gradient": "none", "periodic": "periodic", "morse-paper": "paper", "morse": "morse"}
+
+#: Defaults of our ``morse`` method for the RND sampler; one set for every landscape family.
+MORSE_RND_DEFAULTS: dict[str, Any] = {"normalize": True, "n_pick": 3, "perf_weight": 0.0}
+
+
+@dataclass
+class OptimizeResult:
+    """What :func:`optimize` returns.
+
+    Attributes:
+        x_final: The answer: final iterate (for ``morse``, the best point if it beats it), shape ``[d]``.
+        f_final: ``f(x_final)``.
+        x_best: Best point evaluated, shape ``[d]``.
+        f_best: Its value.
+        path: Every evaluated point in order, shape ``[E, d]``, ``E <= budget``.
+        values: ``f`` at each, shape ``[E]``.
+        resets: Indices into ``path`` where a jump landed.
+        returns: Indices into ``path`` after which the search went back to the best point (``morse``).
+        returned_to_best: Whether the answer is the remembered best point rather than the last iterate.
+    """
+
+    x_final: np.ndarray
+    f_final: float
+    x_best: np.ndarray
+    f_best: float
+    path: np.ndarray
+    values: np.ndarray
+    resets: list[int] = field(default_factory=list)
+    returns: list[int] = field(default_factory=list)
+    returned_to_best: bool = False
+
+
+def _check_args(dim: int, bounds: tuple[float, float], budget: int, method: str, sampler: str) -> None:
+    if int(dim) < 1:
+        raise ValueError(f"dim must be >= 1, got {dim}")
+    lo, hi = bounds
+    if not lo < hi:
+        raise ValueError(f"bounds must satisfy lo < hi, got lo={lo}, hi={hi}")
+    if int(budget) < 1:
+        raise ValueError(f"budget must be >= 1, got {budget}")
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(METHODS)}")
+    if sampler not in SAMPLERS:
+        raise ValueError(f"unknown sampler {sampler!r}; valid choices: {', '.join(SAMPLERS)}")
+
+
+class _Objective:
+    """Evaluates ``f`` and its gradient, validates the value, counts evaluations."""
+
+    def __init__(self, f: Callable[[torch.Tensor], torch.Tensor], budget: int) -> None:
+        self.f, self.budget, self.used = f, budget, 0
+
+    @property
+    def left(self) -> int:
+        return self.budget - self.used
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        step = self.used
+        self.used += 1
+        xt = torch.tensor(x, dtype=torch.float64, requires_grad=True)
+        y = self.f(xt)
+        if not isinstance(y, torch.Tensor):
+            y = torch.as_tensor(y, dtype=torch.float64)
+        if y.numel() != 1:
+            raise ValueError(f"f must return a scalar; got shape {tuple(y.shape)} at step {step}, x={x.tolist()}")
+        v = float(y.detach())
+        if not np.isfinite(v) or v < 0.0 or v > 1.0:
+            raise ValueError(f"f returned {v} (must be finite and in [0, 1]) at step {step}, x={x.tolist()}")
+        if y.requires_grad:
+            (g,) = torch.autograd.grad(y.reshape(()), xt, allow_unused=True)
+            g = np.zeros_like(x) if g is None else g.numpy()
+        else:
+            g = np.zeros_like(x)
+        if not np.all(np.isfinite(g)):
+            raise ValueError(f"gradient of f is not finite at step {step}, x={x.tolist()}")
+        return v, g
+
+
+def optimize(
+    f: Callable[[torch.Tensor], torch.Tensor],
+    dim: int,
+    bounds: tuple[float, float] = (-1.0, 1.0),
+    budget: int = 100,
+    method: str = "morse",
+    sampler: str = "rnd",
+    lr: float = 0.05,
+    explore_every: int = 10,
+    seed: int = 0,
+    x0: np.ndarray | None = None,
+    alpha: float = 0.01,
+    max_grad_norm: float = 1.0,
+    sampler_kwargs: dict[str, Any] | None = None,
+) -> OptimizeResult:
+    """Maximise ``f`` over the box with MORSE's outer loop.
+
+    Args:
+        f: Differentiable performance function: a float64 tensor ``[d]`` to a scalar tensor in ``[0, 1]``.
+        dim: d, the number of weights.
+        bounds: ``(lo, hi)`` of every coordinate.
+        budget: Evaluations of ``f`` allowed (a gradient step is one; a probed candidate is one).
+        method: ``gradient`` (No Exploration), ``periodic`` (jump every ``explore_every`` steps),
+            ``morse-paper`` (Alg. 1 exactly) or ``morse`` (our default; see :mod:`morse.outer.explorer`).
+        sampler: ``random``, ``rnd``, ``cem``, ``cma`` or ``bo``.
+        lr: Step size of projected gradient ascent (after clipping the gradient norm to ``max_grad_norm``).
+        explore_every: Gradient steps between exploration checks.
+        seed: Seeds the start point, the trigger and the sampler: the same seed gives the same path.
+        x0: Start point ``[d]``; uniform in the box by default.
+        alpha: Improvement threshold of the trigger.
+        max_grad_norm: Gradient-norm clip.
+        sampler_kwargs: Passed to the sampler (for ``morse`` + ``rnd`` they update
+            :data:`MORSE_RND_DEFAULTS`).
+
+    Returns:
+        An :class:`OptimizeResult`.
+
+    Raises:
+        ValueError: On invalid arguments, or when ``f`` returns NaN/inf or a value outside ``[0, 1]`` (the
+            message names the step and ``x``).
+    """
+    _check_args(dim, bounds, budget, method, sampler)
+    lo, hi = np.full(dim, float(bounds[0])), np.full(dim, float(bounds[1]))
+    rng = np.random.default_rng(seed)
+    kwargs = dict(MORSE_RND_DEFAULTS) if (method == "morse" and sampler == "rnd") else {}
+    kwargs.update(sampler_kwargs or {})
+    smp = make_sampler(sampler, lo, hi, seed=seed, **kwargs)
+    explorer = Explorer(smp, ExplorerConfig.preset(_PRESET[method], explore_every, alpha), rng)
+    obj = _Objective(f, int(budget))
+
+    x = rng.uniform(lo, hi) if x0 is None else np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
+    path: list[np.ndarray] = []
+    values: list[float] = []
+    resets: list[int] = []
+    returns: list[int] = []
+    cached: tuple[float, np.ndarray] | None = None
+    since_reset = 0
+
+    def record(xv: np.ndarray, fv: float, gv: np.ndarray) -> None:
+        path.append(xv.copy())
+        values.append(fv)
+        explorer.record(xv, fv, payload=gv)
+
+    while obj.left > 0 or cached is not None:
+        if cached is None:
+            fx, gx = obj(x)
+            record(x, fx, gx)
+        else:
+            fx, gx = cached
+            cached = None
+        since_reset += 1
+        if obj.left <= 0:
+            break
+        if since_reset % explore_every == 0:
+            decision: Decision = explorer.check(fx, obj.left)
+            if decision.action == "return":
+                x, cached = explorer.best.x.copy(), (explorer.best.f, explorer.best.payload)
+                returns.append(len(path) - 1)
+                since_reset = 0
+                continue
+            if decision.action == "jump":
+                cand = decision.candidates
+                if smp.needs_evaluation or len(cand) > 1:
+                    evals = []
+                    for c in cand[: obj.left]:
+                        evals.append(obj(c))
+                        record(c, *evals[-1])
+                    i = explorer.commit(cand[: len(evals)], np.array([e[0] for e in evals]))
+                    x, cached = cand[i].copy(), evals[i]
+                    resets.append(len(path) - len(evals) + i)
+                else:
+                    x = cand[0].copy()
+                    resets.append(len(path))
+                since_reset = 0
+                continue
+        norm = float(np.linalg.norm(gx))
+        x = np.clip(x + lr * gx * (min(1.0, max_grad_norm / norm) if norm > 0 else 0.0), lo, hi)
+
+    x_last, f_last = path[-1], values[-1]
+    x_fin, f_fin, returned = explorer.final(x_last, f_last)
+    ib = int(np.argmax(values))
+    return OptimizeResult(
+        x_final=np.asarray(x_fin), f_final=float(f_fin), x_best=path[ib].copy(), f_best=float(values[ib]),
+        path=np.asarray(path), values=np.asarray(values), resets=resets, returns=returns,
+        returned_to_best=returned,
+    )

@@ -1,0 +1,246 @@
+"""Where to jump when the outer loop explores: one interface, five samplers (paper Sec. 5.1.2, App. A.3).
+
+A sampler proposes candidate weight vectors inside the box ``[lo, hi]``. Sequential samplers (``random``,
+``rnd``, ``bo``) propose one point and the optimiser moves there without evaluating it; batch samplers
+(``cem``, ``cma``) propose a batch of 5 that must be evaluated (each evaluation costs one unit of budget),
+are told the results, keep the top 40 % (2 elites) to guide the next batch, and the best of the batch
+becomes the new starting point.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from morse.outer.rnd import RNDNovelty, softmax_choice
+from morse.utils.optional import require
+
+SAMPLERS = ("random", "rnd", "cem", "cma", "bo")
+
+
+class Sampler(ABC):
+    """Proposes candidate weight vectors.
+
+    Attributes:
+        needs_evaluation: If True, the caller must evaluate every proposed candidate, call :meth:`tell`, and
+            jump to the best one; if False, the single proposal is the jump target.
+    """
+
+    needs_evaluation: bool = False
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        self.lo = np.asarray(lo, dtype=np.float64)
+        self.hi = np.asarray(hi, dtype=np.float64)
+        self.dim = self.lo.shape[0]
+
+    def uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` uniform points in the box, shape ``[n, d]``."""
+        return rng.uniform(self.lo, self.hi, size=(n, self.dim))
+
+    @abstractmethod
+    def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Propose candidates.
+
+        Args:
+            history_x: Visited points, shape ``[M, d]``.
+            history_f: Their performance in ``[0, 1]``, shape ``[M]``.
+            rng: Random generator (all randomness goes through it or a seeded member).
+
+        Returns:
+            Candidates, shape ``[m, d]``.
+        """
+
+    def tell(self, xs: np.ndarray, fs: np.ndarray) -> None:  # noqa: B027 - optional hook
+        """Receive the evaluations of proposed candidates (batch samplers only)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:  # noqa: B027 - optional hook
+        pass
+
+
+class RandomSampler(Sampler):
+    """A uniform point in the box (the paper's ``random``; the RL ablation ``wo/ Novelty Metric``)."""
+
+    def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return self.uniform(1, rng)
+
+
+class RNDSampler(Sampler):
+    """RND-novelty candidate selection (paper Alg. 1 lines 2-6).
+
+    Draws ``n_candidates`` uniform points, trains the RND predictor on the visited history, and picks
+    ``n_pick`` of them with probabilities ``softmax(tau * score)``.
+
+    With the paper's settings (``normalize=False``, ``perf_weight=0``, ``n_pick=1``) the score is the raw
+    novelty. Our default outer loop rescales novelty to ``[0, 1]`` over the candidates (so that ``tau`` does
+    not depend on the networks' output scale) and may add ``perf_weight`` times a kernel estimate of the
+    performance observed near each candidate: an upper-confidence-style score over novelty and nearby
+    performance (the paper's future work, Sec. 6). With ``n_pick > 1`` the candidates must be evaluated.
+
+    Args:
+        lo: Lower bounds ``[d]``.
+        hi: Upper bounds ``[d]``.
+        n_candidates: N, the uniform candidates scored per exploration.
+        tau: Softmax inverse temperature (App. A.2: 10).
+        normalize: Rescale scores to ``[0, 1]`` before the softmax.
+        perf_weight: Weight of the nearby-performance estimate in the score.
+        bandwidth: Kernel bandwidth of that estimate, in units of the box scaled to ``[-1, 1]``.
+        n_pick: Candidates returned per proposal.
+        seed: Seeds the RND networks.
+        rnd_kwargs: Passed to :class:`~morse.outer.rnd.RNDNovelty`.
+    """
+
+    def __init__(
+        self,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        n_candidates: int = 100,
+        tau: float = 10.0,
+        normalize: bool = False,
+        perf_weight: float = 0.0,
+        bandwidth: float = 0.25,
+        n_pick: int = 1,
+        seed: int = 0,
+        **rnd_kwargs: Any,
+    ) -> None:
+        super().__init__(lo, hi)
+        self.rnd = RNDNovelty(self.lo, self.hi, seed=seed, **rnd_kwargs)
+        self.n_candidates, self.tau, self.normalize = n_candidates, tau, normalize
+        self.perf_weight, self.bandwidth, self.n_pick = perf_weight, bandwidth, n_pick
+        self.needs_evaluation = n_pick > 1
+
+    def scores(self, cand: np.ndarray, history_x: np.ndarray, history_f: np.ndarray) -> np.ndarray:
+        """Selection score of each candidate, shape ``[N]`` (call after the predictor is fitted)."""
+        s = self.rnd.novelty(cand)
+        if self.normalize:
+            s = (s - s.min()) / max(s.max() - s.min(), 1e-12)
+        if self.perf_weight > 0 and len(history_f):
+            scale = 2.0 / (self.hi - self.lo)
+            d2 = (((cand[:, None, :] - history_x[None, :, :]) * scale) ** 2).sum(-1)  # [N, M]
+            k = np.exp(-0.5 * d2 / self.bandwidth**2)
+            # Nadaraya-Watson estimate, shrunk towards 0 where no history is near.
+            near = (k * history_f[None, :]).sum(1) / (k.sum(1) + 1.0)
+            s = s + self.perf_weight * near
+        return s
+
+    def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        cand = self.uniform(self.n_candidates, rng)
+        if len(history_x):
+            self.rnd.fit(history_x)
+        idx = softmax_choice(self.scores(cand, history_x, history_f), self.tau, rng, self.n_pick)
+        return cand[idx]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rnd": self.rnd.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.rnd.load_state_dict(state["rnd"])
+
+
+class CEMSampler(Sampler):
+    """Cross-entropy method: Gaussian batches of 5, refitted to the top 2 (paper Sec. 5.1.2)."""
+
+    needs_evaluation = True
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, batch: int = 5, n_elite: int = 2, min_std: float = 0.05):
+        super().__init__(lo, hi)
+        self.batch, self.n_elite = batch, n_elite
+        self.mean = (self.lo + self.hi) / 2
+        self.std = (self.hi - self.lo) / 2
+        self.min_std = min_std * (self.hi - self.lo)
+
+    def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return np.clip(rng.normal(self.mean, self.std, size=(self.batch, self.dim)), self.lo, self.hi)
+
+    def tell(self, xs: np.ndarray, fs: np.ndarray) -> None:
+        elite = xs[np.argsort(-fs)[: self.n_elite]]
+        self.mean = elite.mean(0)
+        self.std = np.maximum(elite.std(0), self.min_std)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean.copy(), "std": self.std.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.mean, self.std = np.asarray(state["mean"]), np.asarray(state["std"])
+
+
+class CMASampler(Sampler):
+    """CMA-ES from ``pycma`` with population 5 and 2 parents (paper Sec. 5.1.2)."""
+
+    needs_evaluation = True
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, batch: int = 5, n_elite: int = 2, seed: int = 0):
+        super().__init__(lo, hi)
+        cma = require("cma", "bench", "The 'cma' sampler")
+        opts = {
+            "popsize": batch,
+            "CMA_mu": n_elite,
+            "bounds": [list(self.lo), list(self.hi)],
+            "seed": int(seed) + 1,  # pycma treats seed 0 as "random"
+            "verbose": -9,
+        }
+        self.es = cma.CMAEvolutionStrategy(list((self.lo + self.hi) / 2), 0.3 * float(np.mean(self.hi - self.lo)), opts)
+        self._asked: list[np.ndarray] = []
+
+    def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        self._asked = self.es.ask()
+        return np.clip(np.asarray(self._asked), self.lo, self.hi)
+
+    def tell(self, xs: np.ndarray, fs: np.ndarray) -> None:
+        self.es.tell(self._asked, list(-np.asarray(fs, dtype=float)))
+
+
+class BOSampler(Sampler):
+    """Gaussian-process expected improvement over visited points (App. A.3), on scikit-learn's GP.
+
+    Fits ``GaussianProcessRegressor`` (Matern 5/2 + white noise, normalised targets) to the history and
+    returns the candidate, among ``n_candidates`` uniform points, with the highest expected improvement.
+    """
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, n_candidates: int = 500, xi: float = 0.01, seed: int = 0):
+        super().__init__(lo, hi)
+        self.n_candidates, self.xi, self.seed = n_candidates, xi, seed
+
+    def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        cand = self.uniform(self.n_candidates, rng)
+        if len(history_x) < 2:
+            return cand[:1]
+        gp_mod = require("sklearn.gaussian_process", "bench", "The 'bo' sampler")
+        kernels = require("sklearn.gaussian_process.kernels", "bench", "The 'bo' sampler")
+        norm = require("scipy.stats", "bench", "The 'bo' sampler").norm
+        kernel = kernels.ConstantKernel(1.0) * kernels.Matern(length_scale=0.5, nu=2.5) + kernels.WhiteKernel(1e-3)
+        gp = gp_mod.GaussianProcessRegressor(kernel=kernel, normalize_y=True, random_state=self.seed)
+        scale = lambda x: 2.0 * (x - self.lo) / (self.hi - self.lo) - 1.0  # noqa: E731
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # GP hyperparameter bound warnings are expected on tiny data
+            gp.fit(scale(history_x), history_f)
+        mu, sd = gp.predict(scale(cand), return_std=True)
+        best = history_f.max()
+        z = (mu - best - self.xi) / np.maximum(sd, 1e-9)
+        ei = (mu - best - self.xi) * norm.cdf(z) + sd * norm.pdf(z)
+        return cand[[int(np.argmax(ei))]]
+
+
+def make_sampler(name: str, lo: np.ndarray, hi: np.ndarray, seed: int = 0, **kwargs: Any) -> Sampler:
+    """Build a sampler by name; ``kwargs`` go to its constructor.
+
+    Raises:
+        ValueError: If ``name`` is not one of :data:`SAMPLERS`.
+    """
+    if name == "random":
+        return RandomSampler(lo, hi)
+    if name == "rnd":
+        return RNDSampler(lo, hi, seed=seed, **kwargs)
+    if name == "cem":
+        return CEMSampler(lo, hi, **kwargs)
+    if name == "cma":
+        return CMASampler(lo, hi, seed=seed, **kwargs)
+    if name == "bo":
+        return BOSampler(lo, hi, seed=seed, **kwargs)
+    raise ValueError(f"unknown sampler {name!r}; valid choices: {', '.join(SAMPLERS)}")

@@ -1,0 +1,35 @@
+"""The performance-gated exploration trigger of MORSE (paper Alg. 1, line 1 and line 3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ExplorationTrigger:
+    """Decides whether to explore at a check.
+
+    Explore only when the improvement since the previous check is below ``alpha`` and then with probability
+    ``1 - P``, where ``P`` in ``[0, 1]`` is the current performance (success rate). At ``P = 1`` it never
+    fires; at ``P = 0`` it always fires once improvement stalls.
+
+    Attributes:
+        alpha: Improvement threshold (Alg. 1's alpha).
+    """
+
+    alpha: float = 0.01
+
+    def should_explore(self, perf: float, prev_perf: float | None, rng: np.random.Generator) -> bool:
+        """Whether to jump now.
+
+        Args:
+            perf: Current performance ``P`` in ``[0, 1]``.
+            prev_perf: Performance at the previous check (None at the first check: improvement is 0).
+            rng: Random generator for the ``1 - P`` draw.
+        """
+        improvement = 0.0 if prev_perf is None else perf - prev_perf
+        if improvement >= self.alpha:
+            return False
+        return bool(rng.random() < 1.0 - float(np.clip(perf, 0.0, 1.0)))
