@@ -14,9 +14,11 @@ from collections.abc import Sequence
 
 # (command, sub-command or None, module, help)
 _COMMANDS: list[tuple[str, str | None, str, str]] = [
-    ("bench", "synthetic", "morse.benchmarks.synthetic", "outer loop on synthetic landscapes (paper Tables 1-2)"),
+    ("bench", "synthetic", "morse.benchmarks.synthetic",
+     "outer loop on synthetic landscapes (paper Tables 1-2)"),
     ("train", None, "morse.trainer.cli", "train a policy and learn its reward weights"),
-    ("experiment", "cartpole", "morse.benchmarks.cartpole", "multi-objective CartPole comparison (paper Sec. 4)"),
+    ("experiment", "cartpole", "morse.benchmarks.cartpole",
+     "multi-objective CartPole comparison (paper Sec. 4)"),
     ("demo", None, "morse.trainer.demo", "MORSE on the default task, with a plot of the run"),
 ]
 
@@ -36,7 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
             p = sub.add_parser(cmd, help=help_, description=help_)
         else:
             if cmd not in groups:
-                groups[cmd] = sub.add_parser(cmd, help=f"{cmd} commands").add_subparsers(dest="subcommand", required=True)
+                group = sub.add_parser(cmd, help=f"{cmd} commands")
+                groups[cmd] = group.add_subparsers(dest="subcommand", required=True)
             p = groups[cmd].add_parser(subcmd, help=help_, description=help_)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)

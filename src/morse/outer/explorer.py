@@ -12,7 +12,9 @@ Two presets matter:
 * ``morse`` (our default) keeps that trigger and adds what the synthetic benchmark showed it lacks:
   the reference for "improvement" is re-based after a jump; no jump is taken when fewer than ``reserve``
   steps remain (too little budget to climb), and instead the search returns to the best point when it is
-  better than the current one; the final answer is the best point if it beats the final iterate.
+  better than the current one; the final answer is the best point if it beats the final iterate. Because
+  the best point is never lost, a jump is cheap insurance: once improvement stalls, ``morse`` jumps with
+  probability ``max(1 - P, min_jump_prob)`` (1 by default: always, unless ``P = 1``) instead of ``1 - P``.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ class ExplorerConfig:
         reserve: Never jump when fewer than this many steps remain (0 = paper).
         return_to_best: When a jump is due but refused for lack of budget, and at the end, go back to the
             best point if it beats the current one (ours).
+        min_jump_prob: Floor on the trigger's jump probability ``1 - P`` when ``P < 1`` (0 = paper).
     """
 
     gate: Gate = "performance"
@@ -47,6 +50,7 @@ class ExplorerConfig:
     rebase_after_jump: bool = False
     reserve: int = 0
     return_to_best: bool = False
+    min_jump_prob: float = 0.0
 
     @classmethod
     def preset(cls, name: str, explore_every: int, alpha: float = 0.01) -> ExplorerConfig:
@@ -58,8 +62,10 @@ class ExplorerConfig:
         if name == "paper":
             return cls(gate="performance", alpha=alpha)
         if name == "morse":
+            # min_jump_prob = 1: jump whenever improvement stalls below P = 1 (tuned on landscape seeds
+            # 100..109: average 0.900 with the paper's 1 - P, 0.914 with a floor of 0.5, 0.943 with 1.0).
             return cls(gate="performance", alpha=alpha, rebase_after_jump=True, reserve=explore_every,
-                       return_to_best=True)
+                       return_to_best=True, min_jump_prob=1.0)
         raise ValueError(f"unknown explorer preset {name!r}; valid choices: none, periodic, paper, morse")
 
 
@@ -104,7 +110,7 @@ class Explorer:
     n_returns: int = 0
 
     def __post_init__(self) -> None:
-        self.trigger = ExplorationTrigger(self.config.alpha)
+        self.trigger = ExplorationTrigger(self.config.alpha, self.config.min_jump_prob)
 
     def record(self, x: np.ndarray, perf: float, payload: Any = None) -> bool:
         """Record an evaluated point; returns True if it is the new best (the caller may then save state)."""

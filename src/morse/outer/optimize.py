@@ -20,8 +20,11 @@ from morse.outer.samplers import SAMPLERS, make_sampler
 METHODS = ("gradient", "periodic", "morse-paper", "morse")
 _PRESET = {"gradient": "none", "periodic": "periodic", "morse-paper": "paper", "morse": "morse"}
 
-#: Defaults of our ``morse`` method for the RND sampler; one set for every landscape family.
-MORSE_RND_DEFAULTS: dict[str, Any] = {"normalize": True, "n_pick": 3, "perf_weight": 0.0}
+#: Defaults of our ``morse`` method for the RND sampler; one set for every landscape family. ``n_pick = 5``
+#: novel candidates are evaluated per jump and the best is taken (tuned on landscape seeds 100..109, not
+#: the benchmark's 0..9: average 0.943 with 3 picks -> 0.950 with 5, 0.924 with 2; see
+#: ``scripts/tune_synthetic.py``).
+MORSE_RND_DEFAULTS: dict[str, Any] = {"normalize": True, "n_pick": 5, "perf_weight": 0.0}
 
 
 @dataclass
@@ -37,6 +40,8 @@ class OptimizeResult:
         values: ``f`` at each, shape ``[E]``.
         resets: Indices into ``path`` where a jump landed.
         returns: Indices into ``path`` after which the search went back to the best point (``morse``).
+        probes: Indices into ``path`` evaluated as jump candidates (batch samplers, ``n_pick > 1``); the
+            chosen one is also in ``resets``.
         returned_to_best: Whether the answer is the remembered best point rather than the last iterate.
     """
 
@@ -49,6 +54,7 @@ class OptimizeResult:
     resets: list[int] = field(default_factory=list)
     returns: list[int] = field(default_factory=list)
     returned_to_best: bool = False
+    probes: list[int] = field(default_factory=list)
 
 
 def _check_args(dim: int, bounds: tuple[float, float], budget: int, method: str, sampler: str) -> None:
@@ -83,7 +89,9 @@ class _Objective:
         if not isinstance(y, torch.Tensor):
             y = torch.as_tensor(y, dtype=torch.float64)
         if y.numel() != 1:
-            raise ValueError(f"f must return a scalar; got shape {tuple(y.shape)} at step {step}, x={x.tolist()}")
+            raise ValueError(
+                f"f must return a scalar; got shape {tuple(y.shape)} at step {step}, x={x.tolist()}"
+            )
         v = float(y.detach())
         if not np.isfinite(v) or v < 0.0 or v > 1.0:
             raise ValueError(f"f returned {v} (must be finite and in [0, 1]) at step {step}, x={x.tolist()}")
@@ -152,6 +160,7 @@ def optimize(
     values: list[float] = []
     resets: list[int] = []
     returns: list[int] = []
+    probes: list[int] = []
     cached: tuple[float, np.ndarray] | None = None
     since_reset = 0
 
@@ -185,6 +194,7 @@ def optimize(
                         evals.append(obj(c))
                         record(c, *evals[-1])
                     i = explorer.commit(cand[: len(evals)], np.array([e[0] for e in evals]))
+                    probes.extend(range(len(path) - len(evals), len(path)))
                     x, cached = cand[i].copy(), evals[i]
                     resets.append(len(path) - len(evals) + i)
                 else:
@@ -201,5 +211,5 @@ def optimize(
     return OptimizeResult(
         x_final=np.asarray(x_fin), f_final=float(f_fin), x_best=path[ib].copy(), f_best=float(values[ib]),
         path=np.asarray(path), values=np.asarray(values), resets=resets, returns=returns,
-        returned_to_best=returned,
+        returned_to_best=returned, probes=probes,
     )

@@ -85,7 +85,7 @@ class RNDNovelty:
         with torch.no_grad():
             y = self.target(x)
         it = 0
-        for it in range(1, self.max_iters + 1):  # noqa: B007 - `it` is the returned count
+        for it in range(1, self.max_iters + 1):
             loss = ((self.predictor(x) - y) ** 2).mean()
             self.optim.zero_grad(set_to_none=True)
             loss.backward()

@@ -146,7 +146,9 @@ class CEMSampler(Sampler):
 
     needs_evaluation = True
 
-    def __init__(self, lo: np.ndarray, hi: np.ndarray, batch: int = 5, n_elite: int = 2, min_std: float = 0.05):
+    def __init__(
+        self, lo: np.ndarray, hi: np.ndarray, batch: int = 5, n_elite: int = 2, min_std: float = 0.05
+    ) -> None:
         super().__init__(lo, hi)
         self.batch, self.n_elite = batch, n_elite
         self.mean = (self.lo + self.hi) / 2
@@ -183,7 +185,8 @@ class CMASampler(Sampler):
             "seed": int(seed) + 1,  # pycma treats seed 0 as "random"
             "verbose": -9,
         }
-        self.es = cma.CMAEvolutionStrategy(list((self.lo + self.hi) / 2), 0.3 * float(np.mean(self.hi - self.lo)), opts)
+        sigma0 = 0.3 * float(np.mean(self.hi - self.lo))
+        self.es = cma.CMAEvolutionStrategy(list((self.lo + self.hi) / 2), sigma0, opts)
         self._asked: list[np.ndarray] = []
 
     def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -201,7 +204,9 @@ class BOSampler(Sampler):
     returns the candidate, among ``n_candidates`` uniform points, with the highest expected improvement.
     """
 
-    def __init__(self, lo: np.ndarray, hi: np.ndarray, n_candidates: int = 500, xi: float = 0.01, seed: int = 0):
+    def __init__(
+        self, lo: np.ndarray, hi: np.ndarray, n_candidates: int = 500, xi: float = 0.01, seed: int = 0
+    ) -> None:
         super().__init__(lo, hi)
         self.n_candidates, self.xi, self.seed = n_candidates, xi, seed
 
@@ -212,7 +217,8 @@ class BOSampler(Sampler):
         gp_mod = require("sklearn.gaussian_process", "bench", "The 'bo' sampler")
         kernels = require("sklearn.gaussian_process.kernels", "bench", "The 'bo' sampler")
         norm = require("scipy.stats", "bench", "The 'bo' sampler").norm
-        kernel = kernels.ConstantKernel(1.0) * kernels.Matern(length_scale=0.5, nu=2.5) + kernels.WhiteKernel(1e-3)
+        matern = kernels.Matern(length_scale=0.5, nu=2.5)
+        kernel = kernels.ConstantKernel(1.0) * matern + kernels.WhiteKernel(1e-3)
         gp = gp_mod.GaussianProcessRegressor(kernel=kernel, normalize_y=True, random_state=self.seed)
         scale = lambda x: 2.0 * (x - self.lo) / (self.hi - self.lo) - 1.0  # noqa: E731
         import warnings

@@ -17,9 +17,13 @@ class ExplorationTrigger:
 
     Attributes:
         alpha: Improvement threshold (Alg. 1's alpha).
+        min_prob: Floor on the jump probability below ``P = 1``: ``max(1 - P, min_prob)`` (0 = Alg. 1). With
+            a remembered best point to return to, a jump from a good-but-not-perfect point is cheap
+            insurance, so our ``morse`` preset explores more than ``1 - P`` would.
     """
 
     alpha: float = 0.01
+    min_prob: float = 0.0
 
     def should_explore(self, perf: float, prev_perf: float | None, rng: np.random.Generator) -> bool:
         """Whether to jump now.
@@ -32,4 +36,6 @@ class ExplorationTrigger:
         improvement = 0.0 if prev_perf is None else perf - prev_perf
         if improvement >= self.alpha:
             return False
-        return bool(rng.random() < 1.0 - float(np.clip(perf, 0.0, 1.0)))
+        p = float(np.clip(perf, 0.0, 1.0))
+        prob = 0.0 if p >= 1.0 else max(1.0 - p, self.min_prob)
+        return bool(rng.random() < prob)
