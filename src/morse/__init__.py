@@ -1,6 +1,23 @@
-"""morse-rl: automatic reward shaping from multi-objective human heuristics (MORSE)."""
+"""morse-rl: automatic reward shaping from multi-objective human heuristics (MORSE).
+
+Front doors: :func:`optimize` (the outer loop alone, on a known performance function) and :func:`train`
+(the bi-level loop on a :class:`Task`).
+"""
 
 from morse.outer.optimize import OptimizeResult, optimize
+from morse.tasks import Episode, Task, TaskError, make_task, register
+from morse.trainer.api import TrainResult, train
 
 __version__ = "0.1.0"
-__all__ = ["OptimizeResult", "__version__", "optimize"]
+__all__ = [
+    "Episode",
+    "OptimizeResult",
+    "Task",
+    "TaskError",
+    "TrainResult",
+    "__version__",
+    "make_task",
+    "optimize",
+    "register",
+    "train",
+]

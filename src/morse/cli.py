@@ -14,11 +14,19 @@ from collections.abc import Sequence
 
 # (command, sub-command or None, module, help)
 _COMMANDS: list[tuple[str, str | None, str, str]] = [
-    ("bench", "synthetic", "morse.benchmarks.synthetic",
-     "outer loop on synthetic landscapes (paper Tables 1-2)"),
+    (
+        "bench",
+        "synthetic",
+        "morse.benchmarks.synthetic",
+        "outer loop on synthetic landscapes (paper Tables 1-2)",
+    ),
     ("train", None, "morse.trainer.cli", "train a policy and learn its reward weights"),
-    ("experiment", "cartpole", "morse.benchmarks.cartpole",
-     "multi-objective CartPole comparison (paper Sec. 4)"),
+    (
+        "experiment",
+        "cartpole",
+        "morse.benchmarks.cartpole",
+        "multi-objective CartPole comparison (paper Sec. 4)",
+    ),
     ("demo", None, "morse.trainer.demo", "MORSE on the default task, with a plot of the run"),
 ]
 
@@ -51,8 +59,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
-    except (ValueError, FileNotFoundError, KeyError, TypeError) as exc:
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+    except (ValueError, FileNotFoundError, ImportError) as exc:
+        msg = exc
         print(f"error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

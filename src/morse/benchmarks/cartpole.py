@@ -1,0 +1,191 @@
+"""``morse experiment cartpole``: Constant, Gradient, Gradient w/ Reset, MORSE on cartpole-mo (paper Sec. 4).
+
+Also a constant-weight grid search as the practitioner's reference: every point of a grid over the four
+weights is trained once (seed 0); the best point is then retrained with every seed, and that retraining is
+the "Grid search" row (the best raw grid value is optimistic: it is a max over noisy runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from morse.benchmarks.experiment import RunSpec, load_results, run_experiment
+from morse.trainer.config import TrainConfig
+from morse.utils.io import atomic_write_text
+from morse.utils.stats import summarize
+
+LABELS = {
+    "Constant": "constant",
+    "Gradient": "gradient",
+    "Gradient w/ Reset": "gradient-reset",
+    "MORSE": "morse",
+    "MORSE (paper)": "morse-paper",
+}
+GRID_LABEL = "Grid search"
+NAMES = ("task", "survival", "position", "interference")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--methods", nargs="*", default=[*LABELS, GRID_LABEL], choices=[*LABELS, GRID_LABEL])
+    p.add_argument("--steps", type=int, default=200_000, help="training env steps per run (all methods)")
+    p.add_argument("--grid", type=float, nargs="*", default=[0.0, 0.5, 1.0], help="grid values per weight")
+    p.add_argument("--out", default="results/cartpole")
+    p.add_argument("--runs-dir", default="runs/experiments/cartpole")
+    p.add_argument("--workers", type=int, default=2)
+
+
+def _config(method: str, seed: int, steps: int, init: dict[str, float] | None = None) -> TrainConfig:
+    return TrainConfig(
+        task="cartpole-mo",
+        method=method,
+        seed=seed,
+        total_steps=steps,
+        init_weights=init,
+        n_envs=10,
+        n_steps=100,
+        grad_every=1,
+        explore_every=25,
+        checkpoint_every=25,
+    )
+
+
+def _grid_key(point: tuple[float, ...]) -> str:
+    return "grid/" + ",".join(f"{v:g}" for v in point)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    results = out / "results.json"
+    command = "morse experiment cartpole " + shlex.join(
+        sys.argv[3:] if sys.argv[1:3] == ["experiment", "cartpole"] else []
+    )
+    specs = [
+        RunSpec(f"{label}/s{s}", label, _config(LABELS[label], s, args.steps))
+        for label in LABELS
+        if label in args.methods
+        for s in range(args.seeds)
+    ]
+    grid_points = list(itertools.product(args.grid, repeat=len(NAMES))) if GRID_LABEL in args.methods else []
+    specs += [
+        RunSpec(
+            _grid_key(pt),
+            "grid-point",
+            _config("constant", 0, args.steps, dict(zip(NAMES, pt, strict=True))),
+            {"grid_weights": dict(zip(NAMES, pt, strict=True))},
+        )
+        for pt in grid_points
+    ]
+    extra = {"task": "cartpole-mo", "steps": args.steps, "seeds": args.seeds}
+    data = run_experiment(
+        specs, results, args.runs_dir, command, args.workers, summarize_fn=_summary, extra=extra
+    )
+    if grid_points:
+        grid_runs = [r for r in data["runs"] if r["method"] == "grid-point"]
+        best = max(grid_runs, key=lambda r: (r["success_rate"], r["key"]))
+        best_w = best["grid_weights"]
+        extra = {
+            **extra,
+            "grid": {
+                "values": args.grid,
+                "points": len(grid_points),
+                "best_weights": best_w,
+                "best_raw_success": best["success_rate"],
+                "env_steps_total": len(grid_points) * args.steps,
+            },
+        }
+        specs2 = [
+            RunSpec(f"{GRID_LABEL}/s{s}", GRID_LABEL, _config("constant", s, args.steps, best_w))
+            for s in range(args.seeds)
+        ]
+        data = run_experiment(
+            specs2, results, args.runs_dir, command, args.workers, summarize_fn=_summary, extra=extra
+        )
+    write_report(data, out)
+    print((out / "table.md").read_text())
+    return 0
+
+
+def _summary(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    order = [*LABELS, GRID_LABEL]
+    rows = []
+    for label in order:
+        vals = [r["success_rate"] for r in runs if r["method"] == label]
+        if vals:
+            rows.append({"method": label, **summarize(vals)})
+    return rows
+
+
+def write_report(data: dict[str, Any], out: Path) -> None:
+    """``table.md`` and ``success_curves.png`` from the results dict."""
+    lines = [
+        f"# Multi-objective CartPole ({data.get('steps')} env steps per run, REINFORCE inner loop)",
+        "",
+        f"Command: `{data['command']}` at commit `{data['commit']}`.",
+        "",
+        "| Method | success rate (mean) | 95 % CI | std | n |",
+        "|---|---|---|---|---|",
+    ]
+    for row in data["summary"]:
+        lo, hi = row["ci95"]
+        lines.append(
+            f"| {row['method']} | {row['mean']:.3f} | [{lo:.3f}, {hi:.3f}] | {row['std']:.3f} | {row['n']} |"
+        )
+    if "grid" in data:
+        g = data["grid"]
+        lines += [
+            "",
+            f"Grid search: {g['points']} constant-weight points ({g['values']} per weight), one seed each, "
+            f"{g['env_steps_total']:,} env steps in all; best point {g['best_weights']} "
+            f"(raw success {g['best_raw_success']:.2f}, retrained with every seed in the row above).",
+        ]
+    lines += [
+        "",
+        "Success rate = fraction of 100 fresh episodes (stochastic policy) that survive 100 steps and end "
+        "right of x = 0.5; CI = bootstrap 95 % over seeds.",
+    ]
+    atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
+    try:
+        _plot(data, out / "success_curves.png")
+    except ImportError:
+        pass
+
+
+def _plot(data: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label in [*LABELS, GRID_LABEL]:
+        runs = [r for r in data["runs"] if r["method"] == label and "curve" in r]
+        if not runs:
+            continue
+        n = min(len(r["curve"]) for r in runs)
+        steps = np.array([c[0] for c in runs[0]["curve"][:n]])
+        ys = np.array([[np.nan if c[2] is None else c[2] for c in r["curve"][:n]] for r in runs])
+        m, s = np.nanmean(ys, 0), np.nanstd(ys, 0)
+        ax.plot(steps, m, label=f"{label} (n={len(runs)})")
+        ax.fill_between(steps, m - s, m + s, alpha=0.15)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("success rate (recent episodes)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=8)
+    ax.set_title("cartpole-mo: mean +- std over seeds")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def report_only(out: str | Path) -> None:
+    """Rewrite table and figure from an existing results file."""
+    out = Path(out)
+    write_report(load_results(out / "results.json"), out)

@@ -1,0 +1,156 @@
+"""A resumable experiment runner: many training runs, two at a time, results appended as they finish.
+
+Each run has its own run directory (checkpointed, so an interrupted run resumes from its last checkpoint)
+and a key; ``results.json`` is rewritten atomically after every finished run, and runs whose key is already
+in it are skipped. A crashing run is recorded as an error and never takes finished results with it.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from morse.trainer.config import TrainConfig
+from morse.utils.io import atomic_write_json, git_commit, read_json
+from morse.utils.stats import summarize
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run of an experiment.
+
+    Attributes:
+        key: Unique id in ``results.json`` (e.g. ``"MORSE/s3"``).
+        label: Method name as written in the results files.
+        config: The training configuration.
+        meta: Extra fields copied into the result row (env, level, ...).
+    """
+
+    key: str
+    label: str
+    config: TrainConfig
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def _curve(history: list[dict[str, Any]]) -> list[list[float | None]]:
+    return [[r["env_steps"], r["success_rate"], r["perf"]] for r in history]
+
+
+def _run_one(spec: RunSpec, run_root: str) -> dict[str, Any]:
+    import torch
+
+    from morse.trainer.api import run_training
+
+    torch.set_num_threads(1)
+    out = Path(run_root) / spec.key.replace("/", "_").replace(" ", "_")
+    t0 = time.perf_counter()
+    try:
+        resume = (out / "checkpoint.pt").is_file()
+        res = run_training(spec.config, out, resume=resume, progress=False)
+    except Exception as exc:  # recorded, never fatal to the experiment
+        return {
+            "key": spec.key,
+            "method": spec.label,
+            "seed": spec.config.seed,
+            **spec.meta,
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=5),
+        }
+    return {
+        "key": spec.key,
+        "method": spec.label,
+        "seed": spec.config.seed,
+        **spec.meta,
+        "success_rate": res.success_rate,
+        "env_steps": res.env_steps,
+        "final_weights": res.weights,
+        "initial_weights": res.initial_weights,
+        "best_weights": res.best_weights,
+        "wall_s": time.perf_counter() - t0,
+        "curve": _curve(res.history),
+        "jumps": sum(r["event"] == "jump" for r in res.history),
+    }
+
+
+def _star(args: tuple[RunSpec, str]) -> dict[str, Any]:
+    return _run_one(*args)
+
+
+def load_results(path: Path) -> dict[str, Any]:
+    return read_json(path) if path.is_file() else {"runs": []}
+
+
+def run_experiment(
+    specs: Iterable[RunSpec],
+    results_path: str | Path,
+    run_root: str | Path,
+    command: str,
+    workers: int = 2,
+    summarize_fn: Callable[[list[dict[str, Any]]], list[dict[str, Any]]] | None = None,
+    extra: dict[str, Any] | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run every spec not yet in ``results_path``; returns the final results dict.
+
+    Args:
+        specs: The runs.
+        results_path: ``results.json`` to append to.
+        run_root: Parent of the per-run directories.
+        command: The command line, recorded in the file.
+        workers: Parallel processes (2 on this machine's 2 cores).
+        summarize_fn: ``runs -> summary rows`` (default: by method).
+        extra: More top-level fields to write.
+        log: Progress messages.
+    """
+    results_path = Path(results_path)
+    data = load_results(results_path)
+    done = {r["key"] for r in data["runs"] if "error" not in r}
+    todo = [s for s in specs if s.key not in done]
+    summarize_fn = summarize_fn or summarize_by(["method"])
+    log(f"{len(done)} runs already finished, {len(todo)} to go -> {results_path}")
+
+    def write(runs: list[dict[str, Any]]) -> dict[str, Any]:
+        ok = [r for r in runs if "error" not in r]
+        out = {
+            "command": command,
+            "commit": git_commit(),
+            **(extra or {}),
+            "runs": runs,
+            "summary": summarize_fn(ok),
+        }
+        atomic_write_json(results_path, out)
+        return out
+
+    runs = [r for r in data["runs"] if "error" not in r]
+    out = write(runs)
+    if not todo:
+        return out
+    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    args = [(s, str(run_root)) for s in todo]
+    with ctx.Pool(max(1, workers), maxtasksperchild=1) as pool:
+        for i, row in enumerate(pool.imap_unordered(_star, args), 1):
+            runs = [r for r in runs if r["key"] != row["key"]] + [row]
+            out = write(runs)
+            status = row.get("error") or f"success {row['success_rate']:.2f} ({row['wall_s']:.0f} s)"
+            log(f"[{i}/{len(args)}] {row['key']}: {status}")
+    return out
+
+
+def summarize_by(keys: list[str]) -> Callable[[list[dict[str, Any]]], list[dict[str, Any]]]:
+    """Summary rows ``{*keys, mean, std, ci95, n}`` of ``success_rate`` grouped by ``keys``."""
+
+    def fn(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        groups: dict[tuple, list[float]] = {}
+        for r in runs:
+            groups.setdefault(tuple(r.get(k) for k in keys), []).append(r["success_rate"])
+        return [
+            {**dict(zip(keys, g, strict=True)), **summarize(v)} for g, v in sorted(groups.items(), key=str)
+        ]
+
+    return fn

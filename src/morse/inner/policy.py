@@ -1,0 +1,85 @@
+"""Actor and K-head critic networks, and the pure log-probability function the losses are built on."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import torch
+from torch import nn
+from torch.distributions import Categorical, Distribution, Normal
+from torch.func import functional_call
+
+
+def mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...], act: type[nn.Module] = nn.Tanh) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    d = in_dim
+    for h in hidden:
+        layers += [nn.Linear(d, h), act()]
+        d = h
+    layers.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """Categorical policy for Discrete actions, diagonal Gaussian (state-independent log-std) for Box.
+
+    Args:
+        obs_dim: Observation size.
+        action_space: The env's action space.
+        hidden: Hidden layer widths.
+        log_std_init: Initial log standard deviation (Box only).
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_space: gym.Space,
+        hidden: tuple[int, ...] = (64, 64),
+        log_std_init: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.discrete = isinstance(action_space, gym.spaces.Discrete)
+        out = int(action_space.n) if self.discrete else int(action_space.shape[0])
+        self.net = mlp(obs_dim, out, hidden)
+        if not self.discrete:
+            self.log_std = nn.Parameter(torch.full((out,), float(log_std_init)))
+        self.log_std_init = log_std_init
+
+    def dist(self, obs: torch.Tensor) -> Distribution:
+        out = self.net(obs)
+        if self.discrete:
+            return Categorical(logits=out, validate_args=False)
+        return Normal(out, self.log_std.exp().expand_as(out), validate_args=False)
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``log pi(a | s)``, shape ``obs.shape[:-1]``."""
+        lp = self.dist(obs).log_prob(actions)
+        return lp if self.discrete else lp.sum(-1)
+
+    @torch.no_grad()
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actions and their log-probabilities for a batch of observations ``[N, obs_dim]``."""
+        d = self.dist(obs)
+        a = d.sample()
+        lp = d.log_prob(a)
+        return a, (lp if self.discrete else lp.sum(-1))
+
+
+def functional_log_prob(
+    actor: Actor, params: dict[str, torch.Tensor], obs: torch.Tensor, actions: torch.Tensor
+) -> torch.Tensor:
+    """``log pi_params(a | s)`` with explicit parameters (for the hypergradient's second derivatives)."""
+    return functional_call(actor, params, (obs, actions))
+
+
+class Critic(nn.Module):
+    """One value head per reward component: ``V(s)`` of shape ``[..., K]``."""
+
+    def __init__(self, obs_dim: int, k: int, hidden: tuple[int, ...] = (64, 64)) -> None:
+        super().__init__()
+        self.net = mlp(obs_dim, k, hidden)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+    def reset_last_layer(self) -> None:
+        self.net[-1].reset_parameters()

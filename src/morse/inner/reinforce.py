@@ -1,0 +1,117 @@
+"""REINFORCE with a K-head critic baseline (paper Sec. 4 and App. A.2, CartPole).
+
+Per-component discounted returns (bootstrapped by the critic only where the rollout cut an episode), minus
+the per-component value baseline, give ``A_k``. The policy ascends ``G = E[ratio * sum_k w_k A_k] -
+(l2 / 2) ||theta||^2``; at the first step the ratio is 1 and this is the REINFORCE gradient.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import torch
+
+from morse.inner.base import l2, shaped_advantage, surrogate
+from morse.inner.policy import Actor, Critic
+from morse.inner.storage import RolloutBatch, discounted_returns
+
+
+@dataclass(frozen=True)
+class ReinforceConfig:
+    """REINFORCE settings.
+
+    Attributes:
+        lr: Actor learning rate (App. A.2: 1e-3).
+        critic_lr: Critic learning rate.
+        l2: L2 coefficient on the actor parameters inside ``G`` (App. A.2: 0.25 for CartPole).
+        n_epochs: Gradient steps per batch. tab:hyperparameter gives 15 for CartPole; with our unclipped
+            ratio surrogate, 15 (and 5) steps per batch made runs collapse after reaching success (measured on
+            cartpole-mo, seed 0: 1.0 -> 0.0 within 10 epochs), so the default is 1: plain REINFORCE.
+        gamma: Discount.
+        hidden: Hidden widths of actor and critic.
+    """
+
+    lr: float = 1e-3
+    critic_lr: float = 1e-3
+    l2: float = 0.25
+    n_epochs: int = 1
+    gamma: float = 0.99
+    hidden: tuple[int, ...] = (64, 64)
+
+
+class Reinforce:
+    """The REINFORCE learner (implements :class:`morse.inner.base.Learner`)."""
+
+    def __init__(self, obs_dim: int, action_space: gym.Space, k: int, config: ReinforceConfig) -> None:
+        self.cfg = config
+        self.obs_dim, self.action_space, self.k = obs_dim, action_space, k
+        self.actor = Actor(obs_dim, action_space, config.hidden)
+        self.critic = Critic(obs_dim, k, config.hidden)
+        self._make_optimizers()
+
+    def _make_optimizers(self) -> None:
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.cfg.lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr)
+
+    def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.actor.sample(obs)
+
+    @torch.no_grad()
+    def prepare(self, batch: RolloutBatch) -> RolloutBatch:
+        batch.values = self.critic(batch.obs)
+        batch.last_values = self.critic(batch.last_obs)
+        batch.returns = discounted_returns(batch.rewards, batch.dones, batch.last_values, self.cfg.gamma)
+        batch.advantages = batch.returns - batch.values
+        return batch
+
+    def params(self) -> dict[str, torch.Tensor]:
+        return dict(self.actor.named_parameters())
+
+    def inner_objective(
+        self, params: dict[str, torch.Tensor], batch: RolloutBatch, w: torch.Tensor
+    ) -> torch.Tensor:
+        return surrogate(self.actor, params, batch, shaped_advantage(batch, w)) - 0.5 * self.cfg.l2 * l2(
+            params
+        )
+
+    def task_objective(self, params: dict[str, torch.Tensor], batch: RolloutBatch) -> torch.Tensor:
+        return surrogate(self.actor, params, batch, batch.advantages[..., 0])
+
+    def update(self, batch: RolloutBatch, w: torch.Tensor) -> dict[str, float]:
+        w = w.detach()
+        for _ in range(self.cfg.n_epochs):
+            pg_objective = self.inner_objective(self.params(), batch, w)
+            self.actor_opt.zero_grad(set_to_none=True)
+            (-pg_objective).backward()
+            self.actor_opt.step()
+            v_loss = ((self.critic(batch.obs) - batch.returns) ** 2).mean()
+            self.critic_opt.zero_grad(set_to_none=True)
+            v_loss.backward()
+            self.critic_opt.step()
+        return {
+            "train/pg_objective": float(pg_objective.detach()),
+            "train/value_loss": float(v_loss.detach()),
+        }
+
+    def reset_policy(self) -> None:
+        for m in self.actor.modules():
+            if isinstance(m, torch.nn.Linear):
+                m.reset_parameters()
+        self.critic.reset_last_layer()
+        self._make_optimizers()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])

@@ -1,0 +1,192 @@
+"""The user's side of MORSE: a :class:`Task` names an environment, dense heuristic terms and a success test.
+
+The library adds the task component itself: ``R_task = 1`` on the last step of a successful episode, else 0.
+The reward vector is ``R = (R_task, R_h1, ..., R_hn)``; weights are named ``"task"`` plus the term names.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+TermFn = Callable[[np.ndarray, Any, np.ndarray, dict], float]
+TermSpec = TermFn | str
+
+
+class TaskError(ValueError):
+    """A task definition or a value it produced is invalid; the message names the culprit."""
+
+
+@dataclass
+class Episode:
+    """One finished episode, as the success criterion sees it.
+
+    Attributes:
+        obs: Observation before each step, shape ``[L, *obs_shape]``.
+        actions: Action at each step, shape ``[L, *act_shape]``.
+        next_obs: Observation after the last step, shape ``obs_shape``.
+        infos: The step's ``info`` dict for each step (length ``L``).
+        terms: Per-step values of each heuristic term, name -> ``[L]``.
+        terminated: The environment terminated it (e.g. the pole fell).
+        truncated: It hit the time limit.
+        index: Running episode number within the run (for error messages).
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    next_obs: np.ndarray
+    infos: list[dict]
+    terms: dict[str, np.ndarray]
+    terminated: bool
+    truncated: bool
+    index: int = 0
+
+    @property
+    def length(self) -> int:
+        return len(self.infos)
+
+
+@dataclass
+class Task:
+    """A multi-objective task.
+
+    Args:
+        name: Identifier used in run directories and logs.
+        make_env: Builds one Gymnasium environment (called once per parallel env).
+        terms: Heuristic term name -> ``fn(obs, action, next_obs, info) -> float`` or a key of ``info``.
+        success: ``fn(episode) -> bool``, judged on the whole episode.
+        bounds: ``(lo, hi)`` box of every weight; ``(-1, 1)`` is the paper's "hard" setting.
+        oracle: Optional hand-tuned weights (term name -> weight, optionally ``"task"``) for the Oracle
+            baseline; missing names get 0.
+        description: One line for the CLI and the README.
+        defaults: Per-task training defaults (e.g. ``{"grad_every": 5, "explore_every": 25}``).
+    """
+
+    name: str
+    make_env: Callable[[], Any]
+    terms: Mapping[str, TermSpec]
+    success: Callable[[Episode], Any]
+    bounds: tuple[float, float] = (0.0, 1.0)
+    oracle: Mapping[str, float] | None = None
+    description: str = ""
+    defaults: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not callable(self.make_env):
+            raise TaskError(
+                f"task {self.name!r}: make_env must be callable, got {type(self.make_env).__name__}"
+            )
+        if not self.terms:
+            raise TaskError(f"task {self.name!r}: needs at least one heuristic term")
+        for tname, spec in self.terms.items():
+            if tname == "task":
+                raise TaskError(
+                    f"task {self.name!r}: 'task' is reserved for the success component; rename that term"
+                )
+            if not (callable(spec) or isinstance(spec, str)):
+                raise TaskError(
+                    f"task {self.name!r}: term {tname!r} must be a callable or an info key, "
+                    f"got {type(spec).__name__}"
+                )
+        if not callable(self.success):
+            raise TaskError(f"task {self.name!r}: success must be callable")
+        lo, hi = self.bounds
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise TaskError(f"task {self.name!r}: bounds must satisfy lo < hi, got {self.bounds}")
+        if self.oracle is not None:
+            unknown = sorted(set(self.oracle) - set(self.weight_names))
+            if unknown:
+                raise TaskError(
+                    f"task {self.name!r}: oracle names {unknown} are not terms; "
+                    f"valid names: {self.weight_names}"
+                )
+
+    @property
+    def term_names(self) -> list[str]:
+        return list(self.terms)
+
+    @property
+    def weight_names(self) -> list[str]:
+        """``["task", *term_names]``: the K = n + 1 reward components, in storage order."""
+        return ["task", *self.terms]
+
+    def weight_vector(self, weights: Mapping[str, float], what: str = "weights") -> np.ndarray:
+        """A ``{name: value}`` mapping as a ``[K]`` vector (missing names -> 0), checked against the bounds.
+
+        Raises:
+            TaskError: For unknown names, non-finite values or values outside the bounds.
+        """
+        unknown = sorted(set(weights) - set(self.weight_names))
+        if unknown:
+            raise TaskError(f"{what}: unknown names {unknown}; valid names: {self.weight_names}")
+        vec = np.array([float(weights.get(n, 0.0)) for n in self.weight_names])
+        lo, hi = self.bounds
+        bad = [
+            n for n, v in zip(self.weight_names, vec, strict=True) if not (np.isfinite(v) and lo <= v <= hi)
+        ]
+        if bad:
+            raise TaskError(f"{what}: {bad} outside the task's bounds [{lo}, {hi}] (or not finite)")
+        return vec
+
+    def with_bounds(self, bounds: Sequence[float]) -> Task:
+        """A copy with another weight box (e.g. a difficulty level)."""
+        return Task(
+            self.name,
+            self.make_env,
+            self.terms,
+            self.success,
+            (float(bounds[0]), float(bounds[1])),
+            self.oracle,
+            self.description,
+            dict(self.defaults),
+        )
+
+
+def evaluate_term(
+    name: str, spec: TermSpec, obs: np.ndarray, action: Any, next_obs: np.ndarray, info: dict, where: str
+) -> float:
+    """Value of one heuristic term at one step, validated.
+
+    Args:
+        where: Location for error messages, e.g. ``"env 3, step 41, episode 7"``.
+
+    Raises:
+        TaskError: Missing info key, a term that raises, or a value that is not a finite scalar.
+    """
+    if isinstance(spec, str):
+        if spec not in info:
+            raise TaskError(f"term {name!r}: info key {spec!r} missing at {where}; info has {sorted(info)}")
+        raw = info[spec]
+    else:
+        try:
+            raw = spec(obs, action, next_obs, info)
+        except Exception as exc:
+            raise TaskError(f"term {name!r} raised {type(exc).__name__}: {exc} at {where}") from exc
+    if isinstance(raw, (float, int, np.floating, np.integer)) and not isinstance(raw, bool):
+        value = float(raw)  # fast path: the common case in the rollout loop
+    else:
+        try:
+            arr = np.asarray(raw, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.size != 1:
+            raise TaskError(f"term {name!r} returned a non-scalar {raw!r} at {where}")
+        value = float(arr.reshape(()))
+    if not math.isfinite(value):
+        raise TaskError(f"term {name!r} returned {value} at {where}")
+    return value
+
+
+def judge_success(task: Task, episode: Episode) -> bool:
+    """``bool(task.success(episode))``, with errors that name the episode."""
+    try:
+        return bool(task.success(episode))
+    except Exception as exc:
+        raise TaskError(
+            f"success function of task {task.name!r} raised {type(exc).__name__}: {exc} "
+            f"on episode {episode.index} (length {episode.length})"
+        ) from exc

@@ -1,0 +1,245 @@
+"""``morse.train``: run (or resume) a training job in a run directory and return its result."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from morse.tasks.registry import make_task
+from morse.tasks.task import Task
+from morse.trainer.config import TrainConfig
+from morse.trainer.run_dir import RunDir
+from morse.trainer.trainer import Trainer
+from morse.utils.io import git_commit
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns.
+
+    Attributes:
+        weights: Final constant weights by name.
+        initial_weights: Initial weights by name.
+        best_weights: Weights of the best point the explorer saw (= ``weights`` without exploration).
+        success_rate: Success of the final policy over ``eval_episodes`` fresh episodes.
+        history: Per-epoch metrics rows.
+        run_dir: The run directory.
+        env_steps: Training environment steps.
+        wall_s: Wall time of this call.
+    """
+
+    weights: dict[str, float]
+    initial_weights: dict[str, float]
+    best_weights: dict[str, float]
+    success_rate: float
+    history: list[dict[str, Any]]
+    run_dir: Path
+    env_steps: int
+    wall_s: float
+
+
+def _tb_writer(run: RunDir, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as exc:
+        raise ImportError("TensorBoard logging needs: pip install 'morse-rl[tensorboard]'") from exc
+    return SummaryWriter(str(run.path / "tb"))
+
+
+def _tb_log(writer: Any, row: dict[str, Any]) -> None:
+    step = row["env_steps"]
+    for key in ("success_rate", "perf", "hypergrad_norm"):
+        if row.get(key) is not None:
+            writer.add_scalar(f"rollout/{key}", row[key], step)
+    for n, v in row["weights"].items():
+        writer.add_scalar(f"weights/{n}", v, step)
+    for n, v in row["terms"].items():
+        if v is not None:
+            writer.add_scalar(f"terms/{n}", v, step)
+
+
+def run_training(
+    config: TrainConfig,
+    out: str | Path | None = None,
+    task: Task | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after_epochs: int | None = None,
+) -> TrainResult:
+    """Train (or resume) and write the run directory.
+
+    Args:
+        config: Run configuration.
+        out: Run directory (default: a new temporary directory).
+        task: A Task object (when the spec in ``config`` cannot rebuild it, e.g. a lambda-defined task).
+        resume: Continue from ``out``'s last checkpoint.
+        progress: Show a progress bar.
+        stop_after_epochs: Stop (with a checkpoint) after this many epochs of this call: for tests of
+            interruption; the run then is incomplete and returns NaN success.
+    """
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    run = RunDir(out if out is not None else tempfile.mkdtemp(prefix="morse-run-"))
+    trainer = Trainer(config, task)
+    history: list[dict[str, Any]] = []
+    if resume:
+        state = run.load_checkpoint()
+        if state is not None:
+            trainer.load_state_dict(state)
+            history = [r for r in run.read_metrics() if r["epoch"] < trainer.epoch]
+            run.write_metrics(history)
+    else:
+        run.write_config({**config.to_dict(), "commit": git_commit()})
+        run.write_metrics([])
+    writer = _tb_writer(run, config.tensorboard)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(
+            total=config.n_epochs * config.steps_per_epoch,
+            initial=trainer.epoch * config.steps_per_epoch,
+            unit="step",
+            desc=f"{trainer.task.name} {config.method}",
+            leave=False,
+        )
+    ran = 0
+    with run.metrics_file.open("a") as mf:
+        while trainer.epoch < config.n_epochs:
+            row = trainer.run_epoch()
+            history.append(row)
+            mf.write(json.dumps(row) + "\n")
+            mf.flush()
+            if writer is not None:
+                _tb_log(writer, row)
+            if bar is not None:
+                bar.update(config.steps_per_epoch)
+                w = " ".join(f"{k}={v:.2f}" for k, v in row["weights"].items())
+                bar.set_postfix_str(
+                    f"success={row['perf'] if row['perf'] is None else round(row['perf'], 2)} {w}"
+                )
+            ran += 1
+            last = trainer.epoch >= config.n_epochs
+            if (
+                trainer.epoch % config.checkpoint_every == 0
+                or last
+                or (stop_after_epochs and ran >= stop_after_epochs)
+            ):
+                run.save_checkpoint(trainer.state_dict())
+            if stop_after_epochs is not None and ran >= stop_after_epochs and not last:
+                break
+    if bar is not None:
+        bar.close()
+    if writer is not None:
+        writer.close()
+    names = trainer.names
+    initial = dict(zip(names, map(float, trainer.init_weights), strict=True))
+    if trainer.epoch < config.n_epochs:
+        return TrainResult(
+            trainer.weights_dict(),
+            initial,
+            trainer.weights_dict(),
+            float("nan"),
+            history,
+            run.path,
+            trainer.log.env_steps,
+            time.perf_counter() - t0,
+        )
+    returned = trainer.finish()
+    best = (
+        trainer.explorer.best.x
+        if trainer.explorer is not None and trainer.explorer.best.x is not None
+        else None
+    )
+    best_weights = trainer.weights_dict() if best is None else dict(zip(names, map(float, best), strict=True))
+    success = trainer.evaluate()
+    final = trainer.weights_dict()
+    run.write_summary(
+        {
+            "task": trainer.task.name,
+            "method": config.method,
+            "algo": config.algo,
+            "seed": config.seed,
+            "final_weights": final,
+            "best_weights": best_weights,
+            "initial_weights": initial,
+            "success_rate": success,
+            "eval_episodes": config.eval_episodes,
+            "returned_to_best": returned,
+            "env_steps": trainer.log.env_steps,
+            "jumps": trainer.log.jumps,
+            "returns": trainer.log.returns,
+            "neumann_skips": trainer.log.neumann_skips,
+            "wall_s": time.perf_counter() - t0,
+            "commit": git_commit(),
+        }
+    )
+    trainer.runner.close()
+    return TrainResult(
+        final,
+        initial,
+        best_weights,
+        success,
+        history,
+        run.path,
+        trainer.log.env_steps,
+        time.perf_counter() - t0,
+    )
+
+
+def train(
+    task: str | Task,
+    method: str = "morse",
+    algo: str | None = None,
+    total_steps: int | None = None,
+    seed: int = 0,
+    out: str | Path | None = None,
+    init_weights: dict[str, float] | None = None,
+    progress: bool = False,
+    **config: Any,
+) -> TrainResult:
+    """Learn reward weights for ``task`` and train a policy with them.
+
+    Args:
+        task: A :class:`~morse.Task`, a registered name (``"cartpole-mo"``) or ``"file.py:function"``.
+        method: One of :data:`morse.trainer.config.METHODS` (default ``morse``).
+        algo: ``reinforce`` or ``ppo`` (default: the task's).
+        total_steps: Training environment steps (default: the task's, else 200k).
+        seed: Seeds everything.
+        out: Run directory (default: a temporary one).
+        init_weights: Initial weights by name (default: uniform in the bounds).
+        progress: Show a progress bar.
+        **config: Any other :class:`~morse.trainer.config.TrainConfig` field (``task_kwargs``, ``n_envs``,
+            ``explore_every``, ``learner={...}`` ...).
+
+    Returns:
+        A :class:`TrainResult`.
+    """
+    task_kwargs = config.pop("task_kwargs", {})
+    task_obj = task if isinstance(task, Task) else make_task(task, **task_kwargs)
+    defaults = {
+        k: v for k, v in task_obj.defaults.items() if k in {f.name for f in dataclasses.fields(TrainConfig)}
+    }
+    kw = {**defaults, **config}
+    if algo is not None:
+        kw["algo"] = algo
+    if total_steps is not None:
+        kw["total_steps"] = total_steps
+    cfg = TrainConfig(
+        task=task if isinstance(task, str) else task_obj.name,
+        task_kwargs=task_kwargs,
+        method=method,
+        seed=seed,
+        init_weights=init_weights,
+        **kw,
+    )
+    return run_training(cfg, out, task=task_obj, progress=progress)

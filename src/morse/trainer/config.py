@@ -1,0 +1,166 @@
+"""Training configuration and the method presets of the bi-level trainer (Alg. 2, Sec. 4, Sec. 5.2.3)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+METHODS = (
+    "constant",
+    "gradient",
+    "gradient-reset",
+    "morse-paper",
+    "morse",
+    "morse-no-gradient",
+    "morse-no-performance",
+    "morse-no-novelty",
+    "morse-no-policy-reset",
+    "oracle",
+)
+ALGOS = ("reinforce", "ppo")
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """What a method switches on.
+
+    Attributes:
+        gradient: Hypergradient steps on the weights every ``grad_every`` epochs.
+        explorer: Explorer preset (``paper``, ``morse``, ``periodic``) or None for no exploration.
+        sampler: Sampler used when exploring.
+        reset_policy: On a jump, reset the actor and the critic's last layer.
+        random_reset_every: Gradient w/ Reset: random new weights every this many gradient updates.
+        oracle: Use the task's oracle weights, constant.
+    """
+
+    gradient: bool = False
+    explorer: str | None = None
+    sampler: str = "rnd"
+    reset_policy: bool = True
+    random_reset_every: int = 0
+    oracle: bool = False
+
+
+def method_spec(method: str) -> MethodSpec:
+    """The preset of ``method``; ablations are of our default ``morse``.
+
+    Raises:
+        ValueError: For an unknown method (the message lists the valid ones).
+    """
+    specs = {
+        "constant": MethodSpec(),
+        "oracle": MethodSpec(oracle=True),
+        "gradient": MethodSpec(gradient=True),
+        "gradient-reset": MethodSpec(gradient=True, random_reset_every=5),
+        "morse-paper": MethodSpec(gradient=True, explorer="paper"),
+        "morse": MethodSpec(gradient=True, explorer="morse"),
+        "morse-no-gradient": MethodSpec(gradient=False, explorer="morse"),
+        "morse-no-performance": MethodSpec(gradient=True, explorer="periodic"),
+        "morse-no-novelty": MethodSpec(gradient=True, explorer="morse", sampler="random"),
+        "morse-no-policy-reset": MethodSpec(gradient=True, explorer="morse", reset_policy=False),
+    }
+    if method not in specs:
+        raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(METHODS)}")
+    return specs[method]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (saved as ``config.json``; ``--resume`` reads it back).
+
+    Attributes:
+        task: Task spec (registered name or ``file.py:function``).
+        task_kwargs: Passed to the task factory (e.g. ``{"level": "hard"}``).
+        method: One of :data:`METHODS`.
+        algo: Inner learner, ``reinforce`` or ``ppo``.
+        total_steps: Environment steps of training.
+        seed: Seeds everything: initial weights, networks, actions, env resets, exploration.
+        n_envs: Parallel environments.
+        n_steps: Steps per env per epoch (rollout length T).
+        grad_every: T_grad, epochs between hypergradient steps (tab:hyperparameter).
+        explore_every: T_explore, epochs between exploration checks (tab:hyperparameter).
+        neumann_steps: K of the Neumann series (App. A.2: 5).
+        neumann_lr: alpha of the Neumann series.
+        first_order: Use ``A^{-1} ~= I`` instead of the Neumann series.
+        lr_coef: Learning rate of the constant weights c (App. A.2: 0.0025).
+        lr_net: Learning rate of delta_psi (App. A.2: 0.0005).
+        min_weight_updates: Least weight updates per outer step (App. A.2: 3).
+        max_weight_updates: Most weight updates per outer step (App. A.2: 10).
+        weight_tol: Stop the updates of an outer step once ``||delta c||`` is below this.
+        hyper_max_norm: Gradient-norm clip of the hypergradient.
+        state_dependent: Learn ``w(s) = clip(c + delta_psi(s))`` rather than constant weights.
+        alpha: Improvement threshold of the exploration trigger.
+        perf_episodes: P is the success rate over this many most recent episodes (since the last jump).
+        eval_episodes: Episodes of the final evaluation (>= 100).
+        checkpoint_every: Epochs between checkpoints.
+        init_weights: Initial weights by name (default: uniform in the bounds, per seed).
+        learner: Learner settings overriding the defaults (``ReinforceConfig`` / ``PPOConfig`` fields).
+        tensorboard: Also write TensorBoard events (needs the ``tensorboard`` extra).
+    """
+
+    task: str = "cartpole-mo"
+    task_kwargs: dict[str, Any] = field(default_factory=dict)
+    method: str = "morse"
+    algo: str = "reinforce"
+    total_steps: int = 200_000
+    seed: int = 0
+    n_envs: int = 10
+    n_steps: int = 100
+    grad_every: int = 1
+    explore_every: int = 25
+    neumann_steps: int = 5
+    neumann_lr: float = 1.0
+    first_order: bool = False
+    lr_coef: float = 0.0025
+    lr_net: float = 0.0005
+    min_weight_updates: int = 3
+    max_weight_updates: int = 10
+    weight_tol: float = 1e-4
+    hyper_max_norm: float = 1.0
+    state_dependent: bool = True
+    alpha: float = 0.05
+    perf_episodes: int = 50
+    eval_episodes: int = 100
+    checkpoint_every: int = 10
+    init_weights: dict[str, float] | None = None
+    learner: dict[str, Any] = field(default_factory=dict)
+    tensorboard: bool = False
+
+    def __post_init__(self) -> None:
+        method_spec(self.method)
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algo {self.algo!r}; valid choices: {', '.join(ALGOS)}")
+        for name in (
+            "total_steps",
+            "n_envs",
+            "n_steps",
+            "grad_every",
+            "explore_every",
+            "eval_episodes",
+            "checkpoint_every",
+            "perf_episodes",
+            "max_weight_updates",
+        ):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.min_weight_updates > self.max_weight_updates:
+            raise ValueError("min_weight_updates must be <= max_weight_updates")
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return self.n_envs * self.n_steps
+
+    @property
+    def n_epochs(self) -> int:
+        return max(1, -(-self.total_steps // self.steps_per_epoch))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown config keys {unknown}; valid keys: {sorted(known)}")
+        return cls(**d)

@@ -1,0 +1,298 @@
+"""The bi-level MORSE trainer (paper Alg. 2): rollout, inner update, hypergradient steps, exploration.
+
+Per epoch: collect a rollout under the current policy; every ``grad_every`` epochs move the reward weights
+up the implicit hypergradient of task success (3..10 updates, early stop); update the policy on the shaped
+reward; every ``explore_every`` epochs ask the explorer whether to jump. A jump sets new constant weights,
+zeroes delta_psi and resets the actor and the critic's last layer. For our ``morse`` method a "point" is the
+weights plus the policy trained under them: the best one seen is kept in memory (and in the checkpoint), and
+returning to it restores both.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from morse.inner.runner import TaskRunner
+from morse.outer.explorer import Explorer, ExplorerConfig
+from morse.outer.hypergrad import mixed_vjp, neumann_solve
+from morse.outer.samplers import make_sampler
+from morse.tasks.registry import make_task
+from morse.tasks.task import Task
+from morse.trainer.config import MethodSpec, TrainConfig, method_spec
+from morse.trainer.learners import make_learner
+from morse.weights.weights import RewardWeights
+
+
+@dataclass
+class EpochLog:
+    """Counters that persist across epochs (and checkpoints)."""
+
+    env_steps: int = 0
+    neumann_skips: int = 0
+    weight_updates: int = 0
+    grad_steps: int = 0
+    jumps: int = 0
+    returns: int = 0
+
+
+class Trainer:
+    """One training run; :func:`morse.train` is the convenient front door.
+
+    Args:
+        config: The run's configuration.
+        task: The task (default: resolved from ``config.task``).
+    """
+
+    def __init__(self, config: TrainConfig, task: Task | None = None) -> None:
+        self.cfg = config
+        self.spec: MethodSpec = method_spec(config.method)
+        self.task = task if task is not None else make_task(config.task, **config.task_kwargs)
+        torch.manual_seed(config.seed)
+        self.rng = np.random.default_rng(config.seed)
+        self.runner = TaskRunner(self.task, config.n_envs, config.seed)
+        self.names = self.task.weight_names
+        lo, hi = self.task.bounds
+        self.init_weights = self._initial_weights()
+        self.weights = RewardWeights(
+            self.init_weights,
+            self.task.bounds,
+            self.runner.obs_dim,
+            config.state_dependent and not self.spec.oracle and self.spec.gradient,
+        )
+        self.weight_opt = self._weight_optimizer()
+        self.learner = make_learner(
+            config.algo,
+            self.runner.obs_dim,
+            self.runner.action_space,
+            len(self.names),
+            self.task,
+            config.learner,
+        )
+        self.explorer: Explorer | None = None
+        if self.spec.explorer is not None:
+            kw = {"normalize": True} if (self.spec.explorer == "morse" and self.spec.sampler == "rnd") else {}
+            sampler = make_sampler(
+                self.spec.sampler,
+                np.full(len(self.names), lo),
+                np.full(len(self.names), hi),
+                seed=config.seed,
+                **kw,
+            )
+            if sampler.needs_evaluation:
+                raise ValueError(
+                    f"sampler {self.spec.sampler!r} needs candidate evaluations, which RL does "
+                    f"not provide; use random, rnd or bo"
+                )
+            self.explorer = Explorer(
+                sampler,
+                ExplorerConfig.preset(self.spec.explorer, config.explore_every, config.alpha),
+                self.rng,
+            )
+        self.log = EpochLog()
+        self.recent: deque[bool] = deque(maxlen=config.perf_episodes)
+        self.best_state: dict[str, Any] | None = None
+        self.epoch = 0
+
+    # ----------------------------------------------------------------------------------------- set-up
+    def _initial_weights(self) -> np.ndarray:
+        lo, hi = self.task.bounds
+        if self.spec.oracle:
+            if self.task.oracle is None:
+                raise ValueError(f"task {self.task.name!r} has no oracle weights; method 'oracle' needs them")
+            return self.task.weight_vector(self.task.oracle, "oracle weights")
+        if self.cfg.init_weights is not None:
+            return self.task.weight_vector(self.cfg.init_weights, "init_weights")
+        return self.rng.uniform(lo, hi, size=len(self.names))
+
+    def _weight_optimizer(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.weights.param_groups(self.cfg.lr_coef, self.cfg.lr_net))
+
+    def weights_dict(self) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.names, self.weights.constant(), strict=True)}
+
+    # ----------------------------------------------------------------------------------------- outer steps
+    def _hyper_step(self, batch: Any) -> float | None:
+        """One outer step: solve ``v = A^{-1} g_J`` once, then 3..10 weight updates up the hypergradient.
+
+        Returns the norm of the first hypergradient, or None when the Neumann series diverged (skipped).
+        """
+        cfg = self.cfg
+        names = [n for n, _ in self.learner.actor.named_parameters()]
+        theta = [p for _, p in self.learner.actor.named_parameters()]
+        phi = list(self.weights.parameters())
+
+        def inner(th: list[torch.Tensor], _ph: list[torch.Tensor]) -> torch.Tensor:
+            # phi enters through the weights module, whose parameters are exactly `phi`.
+            return self.learner.inner_objective(
+                dict(zip(names, th, strict=True)), batch, self.weights(batch.obs)
+            )
+
+        def outer(th: list[torch.Tensor]) -> torch.Tensor:
+            return self.learner.task_objective(dict(zip(names, th, strict=True)), batch)
+
+        self.log.grad_steps += 1
+        sol = neumann_solve(
+            inner,
+            outer,
+            theta,
+            phi,
+            neumann_steps=cfg.neumann_steps,
+            neumann_lr=cfg.neumann_lr,
+            first_order=cfg.first_order,
+        )
+        if sol.skipped:
+            self.log.neumann_skips += 1
+            return None
+        first_norm = None
+        for it in range(cfg.max_weight_updates):
+            before = self.weights.constant()
+            grads = mixed_vjp(inner, theta, phi, sol.v)
+            norm = float(torch.sqrt(sum((g.double() ** 2).sum() for g in grads)))
+            if not np.isfinite(norm):
+                self.log.neumann_skips += 1
+                break
+            first_norm = norm if first_norm is None else first_norm
+            scale = min(1.0, cfg.hyper_max_norm / norm) if norm > 0 else 0.0
+            self.weight_opt.zero_grad(set_to_none=True)
+            for p, g in zip(phi, grads, strict=True):
+                p.grad = -g * scale  # the optimiser minimises; we ascend J
+            self.weight_opt.step()
+            self.weights.project()
+            self.log.weight_updates += 1
+            change = float(np.linalg.norm(self.weights.constant() - before))
+            if it + 1 >= cfg.min_weight_updates and change < cfg.weight_tol:
+                break
+        return first_norm
+
+    def _snapshot(self) -> dict[str, Any]:
+        return copy.deepcopy(
+            {
+                "learner": self.learner.state_dict(),
+                "weights": self.weights.state_dict(),
+                "weight_opt": self.weight_opt.state_dict(),
+            }
+        )
+
+    def _restore(self, snap: dict[str, Any]) -> None:
+        self.learner.load_state_dict(copy.deepcopy(snap["learner"]))
+        self.weights.load_state_dict(copy.deepcopy(snap["weights"]))
+        self.weight_opt.load_state_dict(copy.deepcopy(snap["weight_opt"]))
+
+    def _jump(self, c: np.ndarray, reset_policy: bool) -> None:
+        self.weights.set_constant(c)
+        self.weight_opt = self._weight_optimizer()
+        if reset_policy:
+            self.learner.reset_policy()
+        self.recent.clear()
+
+    def perf(self) -> float | None:
+        """P: success rate over the most recent episodes since the last jump (None before any finished)."""
+        return float(np.mean(self.recent)) if self.recent else None
+
+    # ----------------------------------------------------------------------------------------- one epoch
+    def run_epoch(self) -> dict[str, Any]:
+        """Run one epoch and return its metrics row."""
+        cfg, spec, e = self.cfg, self.spec, self.epoch
+        t0 = time.perf_counter()
+        batch, records = self.runner.collect(self.learner.act, cfg.n_steps, e)
+        self.log.env_steps += cfg.steps_per_epoch
+        self.learner.prepare(batch)
+        self.recent.extend(r.success for r in records)
+        perf = self.perf()
+        event = None
+        if self.explorer is not None and perf is not None and len(self.recent) >= min(cfg.perf_episodes, 10):
+            if self.explorer.record(self.weights.constant(), perf):
+                self.best_state = self._snapshot()
+        hyper_norm = None
+        if spec.gradient and e % cfg.grad_every == 0:
+            hyper_norm = self._hyper_step(batch)
+            if spec.random_reset_every and self.log.grad_steps % spec.random_reset_every == 0:
+                self._jump(self.rng.uniform(*self.task.bounds, size=len(self.names)), reset_policy=False)
+                event = "random-reset"
+        train_stats = self.learner.update(batch, self.weights(batch.obs))
+        if self.explorer is not None and (e + 1) % cfg.explore_every == 0 and perf is not None:
+            decision = self.explorer.check(perf, cfg.n_epochs - e - 1)
+            if decision.action == "jump":
+                self._jump(decision.candidates[0], spec.reset_policy)
+                self.log.jumps += 1
+                event = "jump"
+            elif decision.action == "return" and self.best_state is not None:
+                self._restore(self.best_state)
+                self.recent.clear()
+                self.log.returns += 1
+                event = "return"
+        self.epoch += 1
+        succ = [r.success for r in records]
+        return {
+            "epoch": e,
+            "env_steps": self.log.env_steps,
+            "episodes": len(records),
+            "success_rate": float(np.mean(succ)) if succ else None,
+            "perf": perf,
+            "terms": {
+                n: float(np.mean([r.term_sums[n] for r in records])) if records else None
+                for n in self.task.term_names
+            },
+            "weights": self.weights_dict(),
+            "hypergrad_norm": hyper_norm,
+            "neumann_skips": self.log.neumann_skips,
+            "event": event,
+            "jumps": self.log.jumps,
+            "returns": self.log.returns,
+            **train_stats,
+            "epoch_s": time.perf_counter() - t0,
+        }
+
+    def finish(self) -> bool:
+        """For ``morse``: go back to the best point if it beats the current one; returns whether it did."""
+        if self.explorer is None or self.best_state is None:
+            return False
+        perf = self.perf()
+        _, _, returned = self.explorer.final(self.weights.constant(), -1.0 if perf is None else perf)
+        if returned:
+            self._restore(self.best_state)
+        return returned
+
+    def evaluate(self, n_episodes: int | None = None) -> float:
+        """Success rate of the current policy over fresh episodes."""
+        return self.runner.evaluate(self.learner.act, n_episodes or self.cfg.eval_episodes, self.cfg.seed)
+
+    # ----------------------------------------------------------------------------------------- state
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "epoch": self.epoch,
+            "learner": self.learner.state_dict(),
+            "weights": self.weights.state_dict(),
+            "weight_opt": self.weight_opt.state_dict(),
+            "explorer": None if self.explorer is None else self.explorer.state_dict(),
+            "best_state": self.best_state,
+            "recent": list(self.recent),
+            "log": self.log.__dict__.copy(),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "episodes_done": self.runner.episodes_done,
+            "init_weights": self.init_weights.tolist(),
+        }
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        self.epoch = s["epoch"]
+        self.learner.load_state_dict(s["learner"])
+        self.weights.load_state_dict(s["weights"])
+        self.weight_opt = self._weight_optimizer()
+        self.weight_opt.load_state_dict(s["weight_opt"])
+        if self.explorer is not None:
+            self.explorer.load_state_dict(s["explorer"])
+        self.best_state = s["best_state"]
+        self.recent = deque(s["recent"], maxlen=self.cfg.perf_episodes)
+        self.log = EpochLog(**s["log"])
+        self.rng.bit_generator.state = s["rng"]
+        torch.set_rng_state(s["torch_rng"])
+        self.runner.episodes_done = s["episodes_done"]
+        self.init_weights = np.asarray(s["init_weights"])

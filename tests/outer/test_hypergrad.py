@@ -1,0 +1,164 @@
+"""The implicit hypergradient against closed forms and finite differences."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import torch
+
+from morse.inner.reinforce import Reinforce, ReinforceConfig
+from morse.inner.storage import RolloutBatch
+from morse.outer.hypergrad import implicit_hypergradient
+
+torch.set_default_dtype(torch.float32)
+
+
+def _cos(a: torch.Tensor, b: torch.Tensor) -> float:
+    a, b = a.double().flatten(), b.double().flatten()
+    return float(a @ b / (a.norm() * b.norm()))
+
+
+def test_quadratic_neumann_matches_exact_ift_and_finite_differences():
+    g = torch.Generator().manual_seed(0)
+    n, m = 6, 3
+    M = torch.randn(n, n, generator=g, dtype=torch.float64)
+    H = M @ M.T / n + 0.5 * torch.eye(n, dtype=torch.float64)
+    B = torch.randn(n, m, generator=g, dtype=torch.float64)
+    c = torch.randn(n, generator=g, dtype=torch.float64)
+    phi0 = torch.randn(m, generator=g, dtype=torch.float64)
+
+    def theta_star(phi):  # argmax_theta -1/2 theta^T H theta + theta^T B phi
+        return torch.linalg.solve(H, B @ phi)
+
+    inner = lambda th, ph: -0.5 * th[0] @ H @ th[0] + th[0] @ B @ ph[0]  # noqa: E731
+    outer = lambda th: c @ th[0]  # noqa: E731
+    exact = B.T @ torch.linalg.solve(H, c)
+    eps = 1e-5
+    fd = torch.stack(
+        [
+            (c @ theta_star(phi0 + eps * e) - c @ theta_star(phi0 - eps * e)) / (2 * eps)
+            for e in torch.eye(m, dtype=torch.float64)
+        ]
+    )
+    theta = theta_star(phi0).requires_grad_(True)
+    phi = phi0.clone().requires_grad_(True)
+    hg = implicit_hypergradient(inner, outer, [theta], [phi], neumann_steps=300, neumann_lr=1.0)
+    assert not hg.skipped
+    torch.testing.assert_close(hg.grads[0], exact, rtol=1e-6, atol=1e-8)
+    torch.testing.assert_close(fd, exact, rtol=1e-6, atol=1e-8)
+    # Few Neumann terms: an approximation, still pointing the right way; first order is cruder.
+    hg5 = implicit_hypergradient(inner, outer, [theta], [phi], neumann_steps=5)
+    fo = implicit_hypergradient(inner, outer, [theta], [phi], first_order=True)
+    assert _cos(hg5.grads[0], exact) > 0.9
+    assert _cos(hg5.grads[0], exact) >= _cos(fo.grads[0], exact) - 1e-9
+
+
+def test_divergent_series_is_skipped():
+    # G convex in theta (A negative definite): the Neumann terms grow, the update must be skipped.
+    theta = torch.zeros(2, dtype=torch.float64, requires_grad=True)
+    phi = torch.ones(2, dtype=torch.float64, requires_grad=True)
+    inner = lambda th, ph: 0.5 * (th[0] ** 2).sum() + th[0] @ ph[0]  # noqa: E731
+    outer = lambda th: th[0].sum()  # noqa: E731
+    hg = implicit_hypergradient(inner, outer, [theta], [phi], neumann_steps=5, power_iters=0, neumann_lr=0.5)
+    assert hg.skipped
+    assert all(float(g.abs().sum()) == 0.0 for g in hg.grads)
+
+
+# --- softmax bandit with exact expectations -------------------------------------------------------------
+R = torch.tensor(
+    [[1.0, 0.2, 0.0], [0.0, 1.0, 0.1], [0.0, 0.1, 1.0], [0.3, 0.4, 0.4]], dtype=torch.float64
+)  # [arms, K]
+LAM = 0.5
+
+
+def _exact_G(theta, phi):
+    return torch.softmax(theta, 0) @ (R @ phi) - 0.5 * LAM * (theta**2).sum()
+
+
+def _exact_J(theta):
+    return torch.softmax(theta, 0) @ R[:, 0]
+
+
+def _solve_inner(phi, iters=3000):
+    theta = torch.zeros(R.shape[0], dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS(
+        [theta],
+        lr=1.0,
+        max_iter=iters,
+        tolerance_grad=1e-13,
+        tolerance_change=1e-15,
+        line_search_fn="strong_wolfe",
+    )
+
+    def closure():
+        opt.zero_grad()
+        loss = -_exact_G(theta, phi)
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    return theta.detach()
+
+
+def _fd_reference(phi0, eps=1e-4):
+    return torch.stack(
+        [
+            (_exact_J(_solve_inner(phi0 + eps * e)) - _exact_J(_solve_inner(phi0 - eps * e))) / (2 * eps)
+            for e in torch.eye(R.shape[1], dtype=torch.float64)
+        ]
+    )
+
+
+def test_softmax_bandit_exact_expectations_cosine_above_099():
+    phi0 = torch.tensor([0.5, 0.8, 0.3], dtype=torch.float64)
+    fd = _fd_reference(phi0)
+    theta = _solve_inner(phi0).requires_grad_(True)
+    phi = phi0.clone().requires_grad_(True)
+    hg = implicit_hypergradient(
+        lambda th, ph: _exact_G(th[0], ph[0]), lambda th: _exact_J(th[0]), [theta], [phi], neumann_steps=200
+    )
+    assert not hg.skipped
+    assert _cos(hg.grads[0], fd) > 0.99
+
+
+def test_sampled_rollouts_agree_with_finite_differences_on_average():
+    """Through the real REINFORCE learner's surrogate objectives, on sampled one-step batches."""
+    phi0 = torch.tensor([0.5, 0.8, 0.3], dtype=torch.float64)
+    fd = _fd_reference(phi0)
+    theta_star = _solve_inner(phi0).float()
+    learner = Reinforce(1, gym.spaces.Discrete(4), 3, ReinforceConfig(hidden=(), l2=LAM))
+    with torch.no_grad():  # a linear actor on the observation 0: logits = b = theta*
+        learner.actor.net[0].weight.zero_()
+        learner.actor.net[0].bias.copy_(theta_star)
+    # W sees only its L2 term (zero input), so W = 0 is its optimum and its block of A is decoupled.
+    names = [n for n, _ in learner.actor.named_parameters()]
+    theta = [p for _, p in learner.actor.named_parameters()]
+    gen = torch.Generator().manual_seed(0)
+    n_env, grads = 256, []
+    probs = torch.softmax(theta_star, 0)
+    for _ in range(200):
+        a = torch.multinomial(probs, n_env, replacement=True, generator=gen)
+        rew = R[a].float().unsqueeze(0)  # [1, N, K]
+        batch = RolloutBatch(
+            obs=torch.zeros(1, n_env, 1),
+            actions=a.unsqueeze(0),
+            logp=probs.log()[a].unsqueeze(0),
+            rewards=rew,
+            dones=torch.ones(1, n_env),
+            last_obs=torch.zeros(n_env, 1),
+        )
+        batch.advantages = rew - (probs.float() @ R.float()).unsqueeze(0).unsqueeze(0)  # exact baseline
+        w = phi0.float().clone().requires_grad_(True)
+        hg = implicit_hypergradient(
+            lambda th, ph, b=batch: learner.inner_objective(
+                dict(zip(names, th, strict=True)), b, ph[0].expand(1, n_env, 3)
+            ),
+            lambda th, b=batch: learner.task_objective(dict(zip(names, th, strict=True)), b),
+            theta,
+            [w],
+            neumann_steps=20,
+        )
+        if not hg.skipped:
+            grads.append(hg.grads[0])
+    assert len(grads) > 100
+    mean = torch.stack(grads).mean(0)
+    assert _cos(mean, fd) > 0.9

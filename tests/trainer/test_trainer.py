@@ -1,0 +1,94 @@
+"""The bi-level trainer on the one-step bandit: learning, the outer loop, determinism and resume."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from tests.bandit import bandit_task
+
+from morse.trainer.api import run_training, train
+from morse.trainer.config import TrainConfig
+
+WRONG = {"task": 0.1, "a": 0.9, "b": 0.1}  # shaped reward prefers arm 0; success needs arm 2
+
+
+def test_reinforce_learns_with_oracle_weights(bandit):
+    res = train(bandit, method="oracle", total_steps=6_000, seed=0, learner={"lr": 0.01})
+    assert res.weights == {"task": 1.0, "a": 0.0, "b": 0.0}
+    assert res.success_rate > 0.9
+
+
+def test_hypergradient_moves_weights_towards_success(bandit):
+    kw = dict(total_steps=12_000, seed=1, init_weights=WRONG, learner={"lr": 0.01}, lr_coef=0.05)
+    const = train(bandit, method="constant", **kw)
+    grad = train(bandit, method="gradient", **kw)
+    assert const.weights == pytest.approx(WRONG)
+    assert const.success_rate < 0.2
+    assert grad.weights["a"] < WRONG["a"] - 0.3  # the weight that lures the policy away is lowered
+    assert grad.success_rate > 0.8
+    assert grad.history[-1]["hypergrad_norm"] is not None
+
+
+def test_morse_explores_and_returns(bandit):
+    res = train(
+        bandit,
+        method="morse",
+        total_steps=8_000,
+        seed=0,
+        init_weights=WRONG,
+        explore_every=5,
+        learner={"lr": 0.01},
+    )
+    events = [r["event"] for r in res.history]
+    assert "jump" in events
+    assert res.best_weights is not None and set(res.best_weights) == {"task", "a", "b"}
+
+
+def test_same_seed_same_result(bandit):
+    a = train(bandit, method="morse-paper", total_steps=3_000, seed=3, explore_every=4)
+    b = train(bandit, method="morse-paper", total_steps=3_000, seed=3, explore_every=4)
+    c = train(bandit, method="morse-paper", total_steps=3_000, seed=4, explore_every=4)
+    assert a.weights == b.weights and a.success_rate == b.success_rate
+    assert a.initial_weights != c.initial_weights
+
+
+@pytest.mark.parametrize("method", ["morse", "gradient-reset", "morse-no-policy-reset"])
+def test_resume_is_bit_for_bit(tmp_path, method):
+    task = bandit_task()
+    cfg = TrainConfig(
+        task="bandit",
+        method=method,
+        total_steps=3_200,
+        seed=5,
+        n_envs=8,
+        n_steps=8,
+        explore_every=4,
+        checkpoint_every=3,
+    )
+    full = run_training(cfg, tmp_path / "full", task=task, progress=False)
+    part = run_training(cfg, tmp_path / "cut", task=task, progress=False, stop_after_epochs=20)
+    assert np.isnan(part.success_rate)
+    resumed = run_training(cfg, tmp_path / "cut", task=task, resume=True, progress=False)
+    assert resumed.weights == full.weights
+    assert resumed.success_rate == full.success_rate
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "epoch_s"} for r in rows]  # noqa: E731
+    assert strip(resumed.history) == strip(full.history)
+    lines = (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["epoch"] for x in lines] == list(range(cfg.n_epochs))
+    summary = json.loads((tmp_path / "cut" / "summary.json").read_text())
+    assert {"final_weights", "best_weights", "success_rate", "env_steps", "wall_s"} <= set(summary)
+
+
+def test_invalid_settings_are_refused(bandit):
+    with pytest.raises(ValueError, match=r"unknown method 'nope'; valid choices: constant, gradient"):
+        train(bandit, method="nope", total_steps=100)
+    with pytest.raises(ValueError, match=r"unknown algo 'dqn'"):
+        train(bandit, algo="dqn", total_steps=100)
+    with pytest.raises(ValueError, match=r"init_weights: \['a'\] outside the task's bounds"):
+        train(bandit, method="constant", total_steps=100, init_weights={"a": 5.0})
+    with pytest.raises(ValueError, match=r"has no oracle weights"):
+        train(bandit_task(oracle=None), method="oracle", total_steps=100)
+    with pytest.raises(ValueError, match=r"unknown reinforce settings \['bogus'\]"):
+        train(bandit, total_steps=100, learner={"bogus": 1})
