@@ -12,22 +12,16 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-# (command, sub-command or None, module, help)
+# (command, sub-command or None, "module" or "module:name", help). A module exposes add_arguments / run;
+# with ":name" it exposes add_<name>_arguments / run_<name> (one module owning two commands).
 _COMMANDS: list[tuple[str, str | None, str, str]] = [
-    (
-        "bench",
-        "synthetic",
-        "morse.benchmarks.synthetic",
-        "outer loop on synthetic landscapes (paper Tables 1-2)",
-    ),
     ("train", None, "morse.trainer.cli", "train a policy and learn its reward weights"),
-    (
-        "experiment",
-        "cartpole",
-        "morse.benchmarks.cartpole",
-        "multi-objective CartPole comparison (paper Sec. 4)",
-    ),
     ("demo", None, "morse.trainer.demo", "MORSE on the default task, with a plot of the run"),
+    ("experiment", "cartpole", "morse.benchmarks.cartpole", "multi-objective CartPole comparison (paper Sec. 4)"),
+    ("experiment", "mujoco", "morse.benchmarks.mujoco", "MuJoCo comparison and ablations (paper Sec. 5.2)"),
+    ("bench", "synthetic", "morse.benchmarks.synthetic", "outer loop on synthetic landscapes (paper Tables 1-2)"),
+    ("bench", "ppo-vs-sb3", "morse.benchmarks.ppo_reference:vs", "our PPO vs SB3 PPO on standard Hopper-v5"),
+    ("bench", "throughput", "morse.benchmarks.ppo_reference:throughput", "env steps/s: SB3, our PPO, MORSE"),
 ]
 
 
@@ -35,12 +29,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="morse", description="Automatic reward shaping with MORSE.")
     sub = parser.add_subparsers(dest="command", required=True)
     groups: dict[str, argparse._SubParsersAction] = {}
-    for cmd, subcmd, module, help_ in _COMMANDS:
+    for cmd, subcmd, target, help_ in _COMMANDS:
+        module, _, name = target.partition(":")
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
-            if exc.name and exc.name.startswith("morse"):
-                continue  # a part of the library not built yet
+            if exc.name == module:
+                continue  # a command whose module is not part of this build
             raise
         if subcmd is None:
             p = sub.add_parser(cmd, help=help_, description=help_)
@@ -49,8 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
                 group = sub.add_parser(cmd, help=f"{cmd} commands")
                 groups[cmd] = group.add_subparsers(dest="subcommand", required=True)
             p = groups[cmd].add_parser(subcmd, help=help_, description=help_)
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        getattr(mod, f"add_{name}_arguments" if name else "add_arguments")(p)
+        p.set_defaults(_run=getattr(mod, f"run_{name}" if name else "run"))
     return parser
 
 

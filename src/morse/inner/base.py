@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
+import numpy as np
 import torch
 
 from morse.inner.policy import Actor, Critic, functional_log_prob
@@ -22,6 +23,9 @@ from morse.inner.storage import RolloutBatch
 class Learner(Protocol):
     actor: Actor
     critic: Critic
+
+    def transform_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
+        """Raw observations ``[N, obs_dim]`` to the policy's input (e.g. running normalisation)."""
 
     def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Sample actions and log-probs for ``obs [N, obs_dim]``."""

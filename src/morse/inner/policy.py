@@ -71,6 +71,15 @@ def functional_log_prob(
     return functional_call(actor, params, (obs, actions))
 
 
+def orthogonal_init(net: nn.Sequential, out_gain: float) -> None:
+    """Orthogonal weights (gain sqrt(2) for hidden layers, ``out_gain`` for the last), zero biases: the
+    initialisation of SB3's and CleanRL's PPO."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    for i, m in enumerate(linears):
+        nn.init.orthogonal_(m.weight, gain=out_gain if i == len(linears) - 1 else 2**0.5)
+        nn.init.zeros_(m.bias)
+
+
 class Critic(nn.Module):
     """One value head per reward component: ``V(s)`` of shape ``[..., K]``."""
 

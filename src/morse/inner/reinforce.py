@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 
 from morse.inner.base import l2, shaped_advantage, surrogate
@@ -54,6 +55,10 @@ class Reinforce:
     def _make_optimizers(self) -> None:
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.cfg.lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr)
+
+    def transform_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
+        """REINFORCE acts on raw observations."""
+        return obs
 
     def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.actor.sample(obs)

@@ -19,6 +19,7 @@ from morse.inner.storage import EpisodeRecord, RolloutBatch
 from morse.tasks.task import Episode, Task, TaskError, evaluate_term, judge_success
 
 Policy = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+ObsTransform = Callable[[np.ndarray, bool], np.ndarray]
 
 
 def _env_seed(seed: int, epoch: int, index: int) -> int:
@@ -56,9 +57,12 @@ class TaskRunner:
         task: The task.
         n_envs: Parallel environments.
         seed: Base seed of the environments' resets.
+        persistent: Carry episodes across epochs (needed when episodes are longer than a rollout, e.g.
+            standard 1000-step MuJoCo). The simulator state is then not in the checkpoint: a resumed run
+            restarts its episodes, so resume is exact only with ``persistent=False`` (the default).
     """
 
-    def __init__(self, task: Task, n_envs: int, seed: int) -> None:
+    def __init__(self, task: Task, n_envs: int, seed: int, persistent: bool = False) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         self.task, self.n_envs, self.seed = task, n_envs, seed
@@ -72,6 +76,8 @@ class TaskRunner:
         self.discrete = isinstance(self.action_space, gym.spaces.Discrete)
         self.names = task.term_names
         self.episodes_done = 0
+        self.persistent = persistent
+        self._carry: tuple[np.ndarray, list[_Trace]] | None = None
 
     def _obs(self, obs: Any, i: int, step: int) -> np.ndarray:
         """Flattened float32 observation; NaN/inf stops the run with the env and the step."""
@@ -93,33 +99,41 @@ class TaskRunner:
             env.close()
 
     @torch.no_grad()
-    def collect(self, policy: Policy, n_steps: int, epoch: int) -> tuple[RolloutBatch, list[EpisodeRecord]]:
-        """Run ``n_steps`` steps in every env from fresh resets.
+    def collect(
+        self, policy: Policy, n_steps: int, epoch: int, obs_transform: ObsTransform | None = None
+    ) -> tuple[RolloutBatch, list[EpisodeRecord]]:
+        """Run ``n_steps`` steps in every env, from fresh resets (or where the last call stopped, if persistent).
 
         Args:
-            policy: ``obs [N, obs_dim] -> (actions, logp [N])``.
+            policy: ``obs [N, obs_dim] -> (actions, logp [N])``, on policy-space observations.
             n_steps: T.
             epoch: Seeds this epoch's resets.
+            obs_transform: ``(raw [N, obs_dim], update) -> policy-space obs`` (e.g. running normalisation,
+                updated at every step); the batch stores its output, terms and success see raw observations.
 
         Returns:
             The batch and the records of the episodes that finished.
         """
         n, k = self.n_envs, len(self.names) + 1
-        obs = np.stack(
-            [
-                self._obs(env.reset(seed=_env_seed(self.seed, epoch, i))[0], i, 0)
-                for i, env in enumerate(self.envs)
-            ]
-        )
-        traces = [_Trace(self.names) for _ in range(n)]
+        if self.persistent and self._carry is not None:
+            obs, traces = self._carry
+        else:
+            obs = np.stack(
+                [
+                    self._obs(env.reset(seed=_env_seed(self.seed, epoch, i))[0], i, 0)
+                    for i, env in enumerate(self.envs)
+                ]
+            )
+            traces = [_Trace(self.names) for _ in range(n)]
         buf_obs = np.zeros((n_steps, n, self.obs_dim), dtype=np.float32)
         buf_rew = np.zeros((n_steps, n, k), dtype=np.float32)
         buf_done = np.zeros((n_steps, n), dtype=np.float32)
         acts, logps = [], []
         records: list[EpisodeRecord] = []
         for t in range(n_steps):
-            buf_obs[t] = obs
-            a_t, logp_t = policy(torch.as_tensor(obs))
+            pobs = obs if obs_transform is None else obs_transform(obs, True)
+            buf_obs[t] = pobs
+            a_t, logp_t = policy(torch.as_tensor(pobs))
             acts.append(a_t)
             logps.append(logp_t)
             a_np = a_t.numpy()
@@ -157,29 +171,42 @@ class TaskRunner:
                     traces[i] = _Trace(self.names)
                     nxt = self._obs(env.reset()[0], i, t)
                 obs[i] = nxt
+        if self.persistent:
+            self._carry = (obs, traces)
         batch = RolloutBatch(
             obs=torch.as_tensor(buf_obs),
             actions=torch.stack(acts),
             logp=torch.stack(logps),
             rewards=torch.as_tensor(buf_rew),
             dones=torch.as_tensor(buf_done),
-            last_obs=torch.as_tensor(obs),
+            last_obs=torch.as_tensor(obs if obs_transform is None else obs_transform(obs, False)),
         )
         return batch, records
 
     @torch.no_grad()
-    def evaluate(self, policy: Policy, n_episodes: int, seed: int) -> float:
-        """Success rate over the first ``n_episodes`` episodes that finish (fresh resets from ``seed``)."""
+    def evaluate(
+        self, policy: Policy, n_episodes: int, seed: int, obs_transform: ObsTransform | None = None
+    ) -> float:
+        """Success rate over the first ``n_episodes`` episodes that finish (fresh resets from ``seed``).
+
+        ``obs_transform`` is applied without updating its statistics.
+        """
+        frozen = None if obs_transform is None else (lambda o, _u: obs_transform(o, False))
         successes: list[bool] = []
         epoch = 10**6 + seed
-        while len(successes) < n_episodes:
-            steps = int(self.task.defaults.get("episode_steps", 1000))
-            _, recs = self.collect(policy, steps, epoch)
-            successes.extend(r.success for r in recs)
-            epoch += 1
-            if not recs:
-                raise TaskError(
-                    f"task {self.task.name!r}: no episode finished within {steps} steps during "
-                    f"evaluation; set Task.defaults['episode_steps']"
-                )
+        persistent, self.persistent = self.persistent, False  # evaluation always starts fresh episodes
+        try:
+            while len(successes) < n_episodes:
+                steps = int(self.task.defaults.get("episode_steps", 1000))
+                _, recs = self.collect(policy, steps, epoch, frozen)
+                successes.extend(r.success for r in recs)
+                epoch += 1
+                if not recs:
+                    raise TaskError(
+                        f"task {self.task.name!r}: no episode finished within {steps} steps during "
+                        f"evaluation; set Task.defaults['episode_steps']"
+                    )
+        finally:
+            self.persistent = persistent
+            self._carry = None  # the envs were reset: training episodes restart
         return float(np.mean(successes[:n_episodes]))

@@ -161,7 +161,7 @@ def run_training(
         else None
     )
     best_weights = trainer.weights_dict() if best is None else dict(zip(names, map(float, best), strict=True))
-    success = trainer.evaluate()
+    success = trainer.evaluate() if config.eval_episodes > 0 else float("nan")
     final = trainer.weights_dict()
     run.write_summary(
         {

@@ -90,12 +90,18 @@ class TrainConfig:
         hyper_max_norm: Gradient-norm clip of the hypergradient.
         state_dependent: Learn ``w(s) = clip(c + delta_psi(s))`` rather than constant weights.
         alpha: Improvement threshold of the exploration trigger.
+        inner_converge_tol: ``morse`` only: postpone a check while the shaped episode return still grows by
+            more than this (relative) from one check window to the next (the policy has not converged).
+        inner_patience: ``morse`` only: postpone at most this many windows after a jump.
         perf_episodes: P is the success rate over this many most recent episodes (since the last jump).
-        eval_episodes: Episodes of the final evaluation (>= 100).
+        eval_episodes: Episodes of the final evaluation (>= 100 for reported numbers; 0 skips it, e.g. for
+            benchmarks that score returns, and reports NaN).
         checkpoint_every: Epochs between checkpoints.
         init_weights: Initial weights by name (default: uniform in the bounds, per seed).
         learner: Learner settings overriding the defaults (``ReinforceConfig`` / ``PPOConfig`` fields).
         tensorboard: Also write TensorBoard events (needs the ``tensorboard`` extra).
+        persistent_episodes: Carry episodes across epochs instead of resetting every env at each epoch
+            (for episodes longer than ``n_steps``); resume then restarts the episodes in progress.
     """
 
     task: str = "cartpole-mo"
@@ -119,12 +125,15 @@ class TrainConfig:
     hyper_max_norm: float = 1.0
     state_dependent: bool = True
     alpha: float = 0.05
+    inner_converge_tol: float = 0.05
+    inner_patience: int = 4
     perf_episodes: int = 50
     eval_episodes: int = 100
     checkpoint_every: int = 10
     init_weights: dict[str, float] | None = None
     learner: dict[str, Any] = field(default_factory=dict)
     tensorboard: bool = False
+    persistent_episodes: bool = False
 
     def __post_init__(self) -> None:
         method_spec(self.method)

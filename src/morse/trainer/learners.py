@@ -24,7 +24,13 @@ def _config(cls: type, task_defaults: dict[str, Any], overrides: dict[str, Any],
 
 
 def make_learner(
-    algo: str, obs_dim: int, action_space: gym.Space, k: int, task: Task, overrides: dict[str, Any]
+    algo: str,
+    obs_dim: int,
+    action_space: gym.Space,
+    k: int,
+    task: Task,
+    overrides: dict[str, Any],
+    seed: int = 0,
 ) -> Any:
     """A learner implementing :class:`morse.inner.base.Learner`."""
     defaults = dict(task.defaults.get(f"{algo}_config", {}))
@@ -33,5 +39,5 @@ def make_learner(
     if algo == "ppo":
         from morse.inner.ppo import PPO, PPOConfig
 
-        return PPO(obs_dim, action_space, k, _config(PPOConfig, defaults, overrides, algo))
+        return PPO(obs_dim, action_space, k, _config(PPOConfig, defaults, overrides, algo), seed=seed)
     raise ValueError(f"unknown algo {algo!r}; valid choices: reinforce, ppo")

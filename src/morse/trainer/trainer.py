@@ -56,7 +56,7 @@ class Trainer:
         self.task = task if task is not None else make_task(config.task, **config.task_kwargs)
         torch.manual_seed(config.seed)
         self.rng = np.random.default_rng(config.seed)
-        self.runner = TaskRunner(self.task, config.n_envs, config.seed)
+        self.runner = TaskRunner(self.task, config.n_envs, config.seed, config.persistent_episodes)
         self.names = self.task.weight_names
         lo, hi = self.task.bounds
         self.init_weights = self._initial_weights()
@@ -74,6 +74,7 @@ class Trainer:
             len(self.names),
             self.task,
             config.learner,
+            seed=config.seed,
         )
         self.explorer: Explorer | None = None
         if self.spec.explorer is not None:
@@ -98,6 +99,10 @@ class Trainer:
         self.log = EpochLog()
         self.recent: deque[bool] = deque(maxlen=config.perf_episodes)
         self.best_state: dict[str, Any] | None = None
+        # Per-episode (success, term sums) of the current and previous check windows, for the inner gate.
+        self.win_prev: list[list[float]] = []
+        self.win_cur: list[list[float]] = []
+        self.since_jump = 0
         self.epoch = 0
 
     # ----------------------------------------------------------------------------------------- set-up
@@ -191,6 +196,25 @@ class Trainer:
         if reset_policy:
             self.learner.reset_policy()
         self.recent.clear()
+        self.win_prev, self.win_cur, self.since_jump = [], [], 0
+
+    def _inner_still_improving(self) -> bool:
+        """Our ``morse`` only: is the policy still improving its shaped return (so not converged yet)?
+
+        The paper's first deployment guideline (App. A.1) is to let the inner loop converge before judging
+        the weights; a jump while the policy is still learning discards weights before they had a chance.
+        We compare the mean shaped episode return (under the current constant weights) of the episodes since
+        the previous check with those of the window before; while it still grows by more than
+        ``inner_converge_tol`` (relative), or fewer than two windows passed since the last jump, the check is
+        postponed, for at most ``inner_patience`` windows after a jump.
+        """
+        if self.spec.explorer != "morse" or self.since_jump > self.cfg.inner_patience * self.cfg.explore_every:
+            return False
+        if not self.win_prev or not self.win_cur:
+            return True  # fewer than two windows since the jump: too early to call it converged
+        c = self.weights.constant()
+        prev, cur = float(np.mean(np.asarray(self.win_prev) @ c)), float(np.mean(np.asarray(self.win_cur) @ c))
+        return cur - prev > self.cfg.inner_converge_tol * 0.5 * (abs(prev) + abs(cur)) + 1e-9
 
     def perf(self) -> float | None:
         """P: success rate over the most recent episodes since the last jump (None before any finished)."""
@@ -201,7 +225,7 @@ class Trainer:
         """Run one epoch and return its metrics row."""
         cfg, spec, e = self.cfg, self.spec, self.epoch
         t0 = time.perf_counter()
-        batch, records = self.runner.collect(self.learner.act, cfg.n_steps, e)
+        batch, records = self.runner.collect(self.learner.act, cfg.n_steps, e, self.learner.transform_obs)
         self.log.env_steps += cfg.steps_per_epoch
         self.learner.prepare(batch)
         self.recent.extend(r.success for r in records)
@@ -217,8 +241,18 @@ class Trainer:
                 self._jump(self.rng.uniform(*self.task.bounds, size=len(self.names)), reset_policy=False)
                 event = "random-reset"
         train_stats = self.learner.update(batch, self.weights(batch.obs))
+        self.win_cur.extend([float(r.success), *(r.term_sums[n] for n in self.task.term_names)] for r in records)
+        self.since_jump += 1
         if self.explorer is not None and (e + 1) % cfg.explore_every == 0 and perf is not None:
-            decision = self.explorer.check(perf, cfg.n_epochs - e - 1)
+            if self._inner_still_improving():
+                event = "wait"
+                decision = None
+            else:
+                decision = self.explorer.check(perf, cfg.n_epochs - e - 1)
+            self.win_prev, self.win_cur = self.win_cur, []
+        else:
+            decision = None
+        if decision is not None:
             if decision.action == "jump":
                 self._jump(decision.candidates[0], spec.reset_policy)
                 self.log.jumps += 1
@@ -226,6 +260,7 @@ class Trainer:
             elif decision.action == "return" and self.best_state is not None:
                 self._restore(self.best_state)
                 self.recent.clear()
+                self.win_prev, self.win_cur, self.since_jump = [], [], 0
                 self.log.returns += 1
                 event = "return"
         self.epoch += 1
@@ -262,7 +297,8 @@ class Trainer:
 
     def evaluate(self, n_episodes: int | None = None) -> float:
         """Success rate of the current policy over fresh episodes."""
-        return self.runner.evaluate(self.learner.act, n_episodes or self.cfg.eval_episodes, self.cfg.seed)
+        n = n_episodes or self.cfg.eval_episodes
+        return self.runner.evaluate(self.learner.act, n, self.cfg.seed, self.learner.transform_obs)
 
     # ----------------------------------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
@@ -274,6 +310,7 @@ class Trainer:
             "explorer": None if self.explorer is None else self.explorer.state_dict(),
             "best_state": self.best_state,
             "recent": list(self.recent),
+            "windows": (self.win_prev, self.win_cur, self.since_jump),
             "log": self.log.__dict__.copy(),
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
@@ -291,6 +328,7 @@ class Trainer:
             self.explorer.load_state_dict(s["explorer"])
         self.best_state = s["best_state"]
         self.recent = deque(s["recent"], maxlen=self.cfg.perf_episodes)
+        self.win_prev, self.win_cur, self.since_jump = s["windows"]
         self.log = EpochLog(**s["log"])
         self.rng.bit_generator.state = s["rng"]
         torch.set_rng_state(s["torch_rng"])

@@ -1,0 +1,210 @@
+"""Our PPO against Stable-Baselines3's on standard Hopper-v5, and the throughput of the whole loop.
+
+* ``morse bench ppo-vs-sb3``: default reward, 1000-step episodes, same hyperparameters on both sides
+  (32 envs x 512 steps, minibatch 512, 10 epochs, lr 3e-4, clip 0.2, GAE 0.95, vf 0.5, max grad norm 1.0,
+  entropy 0, observation normalisation, 64x64 tanh actor and critic, orthogonal init). Score: mean return of
+  the training episodes that finished in the last 10 % of the steps. Resumable: finished (impl, seed) pairs
+  in the results file are skipped.
+* ``morse bench throughput``: end-to-end env steps/s of SB3 PPO, our PPO with constant weights, and full
+  MORSE (hypergradient + exploration) on the same layout with 1 torch thread, measured one after another in
+  one process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import platform
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from morse.tasks.task import Task
+from morse.trainer.config import TrainConfig
+from morse.utils.io import atomic_write_json, git_commit, read_json
+from morse.utils.optional import require
+from morse.utils.stats import summarize
+
+ENV_ID = "Hopper-v5"
+LAYOUT = {"n_envs": 32, "n_steps": 512, "batch_size": 512, "n_epochs": 10, "lr": 3e-4}
+
+
+def hopper_default_task() -> Task:
+    """Hopper-v5 with its own reward as three constant-weight terms (weights 1, task weight 0)."""
+    import gymnasium as gym
+
+    return Task(
+        name="hopper-default-reward",
+        make_env=lambda: gym.make(ENV_ID, disable_env_checker=True),
+        terms={"forward": "reward_forward", "ctrl": "reward_ctrl", "survive": "reward_survive"},
+        success=lambda ep: False,
+        bounds=(0.0, 1.0),
+        defaults={"episode_steps": 1000},
+    )
+
+
+def _morse_config(steps: int, seed: int, method: str = "constant") -> TrainConfig:
+    return TrainConfig(
+        task="hopper-default-reward", method=method, algo="ppo", total_steps=steps, seed=seed,
+        n_envs=LAYOUT["n_envs"], n_steps=LAYOUT["n_steps"], persistent_episodes=True, eval_episodes=0,
+        init_weights={"task": 0.0, "forward": 1.0, "ctrl": 1.0, "survive": 1.0}, checkpoint_every=10**6,
+        learner={"n_epochs": LAYOUT["n_epochs"], "batch_size": LAYOUT["batch_size"], "lr": LAYOUT["lr"]},
+    )
+
+
+def _sb3_model(seed: int) -> Any:
+    sb3 = require("stable_baselines3", "sb3", "The SB3 reference")
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(make_vec_env(ENV_ID, n_envs=LAYOUT["n_envs"], seed=seed), norm_obs=True, norm_reward=False)
+    return sb3.PPO("MlpPolicy", venv, n_steps=LAYOUT["n_steps"], batch_size=LAYOUT["batch_size"],
+                   n_epochs=LAYOUT["n_epochs"], learning_rate=LAYOUT["lr"], gamma=0.99, gae_lambda=0.95,
+                   clip_range=0.2, ent_coef=0.0, vf_coef=0.5, max_grad_norm=1.0, seed=seed, verbose=0,
+                   device="cpu")
+
+
+def _final_return(episodes: list[tuple[int, float]], steps: int) -> float:
+    tail = [r for t, r in episodes if t > 0.9 * steps]
+    if not tail:
+        raise ValueError("no training episode finished in the last 10 % of the steps")
+    return float(np.mean(tail))
+
+
+def _run_sb3(seed: int, steps: int) -> dict[str, Any]:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Episodes(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.episodes: list[tuple[int, float]] = []
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                if "episode" in info:
+                    self.episodes.append((self.num_timesteps, float(info["episode"]["r"])))
+            return True
+
+    model = _sb3_model(seed)
+    cb = Episodes()
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps, callback=cb)
+    return {"return": _final_return(cb.episodes, steps), "wall_s": time.perf_counter() - t0}
+
+
+def _run_morse(seed: int, steps: int) -> dict[str, Any]:
+    from morse.trainer.api import run_training
+
+    t0 = time.perf_counter()
+    res = run_training(_morse_config(steps, seed), None, task=hopper_default_task(), progress=False)
+    eps = []
+    for row in res.history:  # episode-weighted mean return of each epoch's finished episodes
+        if row["episodes"]:
+            eps += [(row["env_steps"], sum(v for v in row["terms"].values()))] * row["episodes"]
+    return {"return": _final_return(eps, steps), "wall_s": time.perf_counter() - t0}
+
+
+def _job(args: tuple[str, int, int]) -> tuple[str, int, dict[str, Any]]:
+    import torch
+
+    torch.set_num_threads(1)
+    impl, seed, steps = args
+    return impl, seed, (_run_sb3 if impl == "sb3_ppo" else _run_morse)(seed, steps)
+
+
+def add_vs_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=int, default=1_000_000)
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--out", default="results/ppo_vs_sb3.json")
+    p.add_argument("--workers", type=int, default=2)
+
+
+def run_vs(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    data = read_json(out) if out.is_file() else {}
+    done = {(impl, r["seed"]): r for impl in ("morse_ppo", "sb3_ppo") for r in data.get(impl, {}).get("runs", [])
+            if data.get("steps") == args.steps}
+    jobs = [(impl, s, args.steps) for s in range(args.seeds) for impl in ("morse_ppo", "sb3_ppo")
+            if (impl, s) not in done]
+    command = "morse bench ppo-vs-sb3 " + shlex.join(sys.argv[3:])
+
+    def write() -> None:
+        body: dict[str, Any] = {"command": command, "commit": git_commit(), "env": ENV_ID, "steps": args.steps,
+                                "layout": LAYOUT, "machine": f"{platform.machine()}, {mp.cpu_count()} cores"}
+        for impl in ("morse_ppo", "sb3_ppo"):
+            runs = sorted((r for (i, _), r in done.items() if i == impl), key=lambda r: r["seed"])
+            if runs:
+                s = summarize([r["return"] for r in runs])
+                body[impl] = {"mean": s["mean"], "std": s["std"], "ci95": s["ci95"], "n": s["n"],
+                              "seeds": [r["seed"] for r in runs], "runs": runs}
+        if "morse_ppo" in body and "sb3_ppo" in body:
+            body["ratio_of_means"] = body["morse_ppo"]["mean"] / body["sb3_ppo"]["mean"]
+        atomic_write_json(out, body)
+
+    write()
+    ctx = mp.get_context("fork")
+    with ctx.Pool(args.workers, maxtasksperchild=1) as pool:
+        for impl, seed, res in pool.imap_unordered(_job, jobs):
+            done[(impl, seed)] = {"seed": seed, **res}
+            write()
+            print(f"{impl} seed {seed}: return {res['return']:.1f} ({res['wall_s']:.0f} s)", flush=True)
+    print(Path(out).read_text())
+    return 0
+
+
+def add_throughput_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--epochs", type=int, default=8, help="PPO iterations timed per configuration (+1 warm-up)")
+    p.add_argument("--out", default="results/throughput.json")
+
+
+def _time_morse(method: str, epochs: int) -> dict[str, float]:
+    from morse.envs.mujoco_tasks import mujoco_task
+    from morse.trainer.trainer import Trainer
+
+    task = mujoco_task("hopper", "hard") if method != "constant" else hopper_default_task()
+    cfg = _morse_config(10**9, 0, method)
+    if method != "constant":
+        cfg = TrainConfig(**{**cfg.to_dict(), "task": "hopper", "task_kwargs": {"level": "hard"},
+                             "init_weights": None, "persistent_episodes": False, "grad_every": 5,
+                             "explore_every": 25})
+    tr = Trainer(cfg, task)
+    tr.run_epoch()  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(epochs):
+        tr.run_epoch()
+    wall = time.perf_counter() - t0
+    return {"steps_per_s": epochs * cfg.steps_per_epoch / wall, "wall_s": wall, "epochs": epochs,
+            "hyper_steps": tr.log.grad_steps, "jumps": tr.log.jumps}
+
+
+def _time_sb3(epochs: int) -> dict[str, float]:
+    model = _sb3_model(0)
+    per = LAYOUT["n_envs"] * LAYOUT["n_steps"]
+    model.learn(total_timesteps=per)  # warm-up
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=epochs * per, reset_num_timesteps=False)
+    wall = time.perf_counter() - t0
+    return {"steps_per_s": epochs * per / wall, "wall_s": wall, "epochs": epochs}
+
+
+def run_throughput(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    res = {"sb3_ppo": _time_sb3(args.epochs), "morse_ppo_constant": _time_morse("constant", args.epochs),
+           "morse_full": _time_morse("morse", args.epochs)}
+    body = {
+        "command": "morse bench throughput " + shlex.join(sys.argv[3:]), "commit": git_commit(), "env": ENV_ID,
+        "layout": LAYOUT, "torch_threads": 1, "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
+        **res,
+        "speedup_vs_sb3": res["morse_ppo_constant"]["steps_per_s"] / res["sb3_ppo"]["steps_per_s"],
+        "morse_overhead": res["morse_ppo_constant"]["steps_per_s"] / res["morse_full"]["steps_per_s"] - 1.0,
+    }
+    atomic_write_json(args.out, body)
+    print(Path(args.out).read_text())
+    return 0
+

@@ -1,0 +1,184 @@
+"""PPO with a K-head critic: one value head and one GAE per reward component (paper Sec. 5.2, App. A.2).
+
+The shaped advantage is the weighted mix ``sum_k w_k(s) A_k``, differentiable in the weights, so the
+hypergradient of :mod:`morse.outer.hypergrad` works unchanged: ``inner_objective`` is the importance-ratio
+surrogate of that mix minus an L2 penalty, ``task_objective`` the surrogate of ``A_task``.
+The update itself is CleanRL's: clipped surrogate, optional clipped value loss, entropy bonus, KL and
+clip-fraction logs, per-minibatch advantage normalisation, global gradient-norm clipping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from morse.inner.base import l2, shaped_advantage, surrogate
+from morse.inner.normalize import RunningNorm
+from morse.inner.policy import Actor, Critic, orthogonal_init
+from morse.inner.storage import RolloutBatch, gae
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO settings; defaults are the paper's MuJoCo ones (App. A.2) and SB3's elsewhere.
+
+    Attributes:
+        lr: Adam learning rate of actor and critic (App. A.2: 3e-4).
+        n_epochs: Passes over each batch (tab:hyperparameter: HalfCheetah 10, Hopper 10, Walker2d 20).
+        batch_size: Minibatch size (App. A.2: 512).
+        gamma: Discount.
+        gae_lambda: GAE lambda.
+        clip_range: PPO ratio clip.
+        clip_range_vf: Value clip (None: no value clipping).
+        vf_coef: Value loss coefficient (App. A.2: 0.5).
+        ent_coef: Entropy coefficient (App. A.2: 0).
+        max_grad_norm: Global gradient-norm clip (App. A.2: 1.0).
+        normalize_advantage: Normalise the shaped advantage per minibatch.
+        normalize_obs: Running observation normalisation.
+        l2: L2 coefficient on the actor inside ``G`` (the hypergradient's inner objective only).
+        hidden: Hidden widths of actor and critic.
+        log_std_init: Initial log-std of the Gaussian policy.
+    """
+
+    lr: float = 3e-4
+    n_epochs: int = 10
+    batch_size: int = 512
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    clip_range_vf: float | None = None
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    max_grad_norm: float = 1.0
+    normalize_advantage: bool = True
+    normalize_obs: bool = True
+    l2: float = 0.25
+    hidden: tuple[int, ...] = (64, 64)
+    log_std_init: float = 0.0
+
+
+class PPO:
+    """The PPO learner (implements :class:`morse.inner.base.Learner`)."""
+
+    def __init__(self, obs_dim: int, action_space: gym.Space, k: int, config: PPOConfig, seed: int = 0) -> None:
+        self.cfg = config
+        self.k = k
+        self.actor = Actor(obs_dim, action_space, config.hidden, config.log_std_init)
+        self.critic = Critic(obs_dim, k, config.hidden)
+        self._init_networks()
+        self.obs_norm = RunningNorm(obs_dim) if config.normalize_obs else None
+        self.gen = torch.Generator().manual_seed(seed)
+        self._make_optimizer()
+
+    def _init_networks(self) -> None:
+        orthogonal_init(self.actor.net, 0.01)
+        orthogonal_init(self.critic.net, 1.0)
+        if not self.actor.discrete:
+            with torch.no_grad():
+                self.actor.log_std.fill_(self.actor.log_std_init)
+
+    def _make_optimizer(self) -> None:
+        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.opt = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5)
+
+    def transform_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
+        """Policy-space observations (normalised); ``update`` folds them into the running statistics."""
+        return obs if self.obs_norm is None else self.obs_norm(obs, update=update)
+
+    def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.actor.sample(obs)
+
+    @torch.no_grad()
+    def prepare(self, batch: RolloutBatch) -> RolloutBatch:
+        batch.values = self.critic(batch.obs)
+        batch.last_values = self.critic(batch.last_obs)
+        batch.advantages, batch.returns = gae(
+            batch.rewards, batch.values, batch.dones, batch.last_values, self.cfg.gamma, self.cfg.gae_lambda
+        )
+        return batch
+
+    def params(self) -> dict[str, torch.Tensor]:
+        return dict(self.actor.named_parameters())
+
+    def inner_objective(self, params: dict[str, torch.Tensor], batch: RolloutBatch, w: torch.Tensor) -> torch.Tensor:
+        return surrogate(self.actor, params, batch, shaped_advantage(batch, w)) - 0.5 * self.cfg.l2 * l2(params)
+
+    def task_objective(self, params: dict[str, torch.Tensor], batch: RolloutBatch) -> torch.Tensor:
+        return surrogate(self.actor, params, batch, batch.advantages[..., 0])
+
+    def update(self, batch: RolloutBatch, w: torch.Tensor) -> dict[str, float]:
+        cfg = self.cfg
+        n = batch.n_steps * batch.n_envs
+        obs = batch.obs.reshape(n, -1)
+        actions = batch.actions.reshape(n, *batch.actions.shape[2:])
+        old_logp = batch.logp.reshape(n)
+        adv_all = shaped_advantage(batch, w.detach()).reshape(n)
+        returns = batch.returns.reshape(n, self.k)
+        old_values = batch.values.reshape(n, self.k)
+        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        stats: dict[str, list[float]] = {"pg_loss": [], "value_loss": [], "entropy": [], "approx_kl": [],
+                                         "clip_fraction": []}
+        for _ in range(cfg.n_epochs):
+            perm = torch.randperm(n, generator=self.gen)
+            for start in range(0, n, cfg.batch_size):
+                idx = perm[start : start + cfg.batch_size]
+                dist = self.actor.dist(obs[idx])
+                logp = dist.log_prob(actions[idx])
+                entropy = dist.entropy()
+                if not self.actor.discrete:
+                    logp, entropy = logp.sum(-1), entropy.sum(-1)
+                log_ratio = logp - old_logp[idx]
+                ratio = log_ratio.exp()
+                adv = adv_all[idx]
+                if cfg.normalize_advantage and len(idx) > 1:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                pg_loss1 = -adv * ratio
+                pg_loss2 = -adv * torch.clamp(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range)
+                pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+                values = self.critic(obs[idx])
+                if cfg.clip_range_vf is None:
+                    v_loss = ((values - returns[idx]) ** 2).mean()
+                else:
+                    v_clipped = old_values[idx] + (values - old_values[idx]).clamp(-cfg.clip_range_vf, cfg.clip_range_vf)
+                    v_loss = torch.max((values - returns[idx]) ** 2, (v_clipped - returns[idx]) ** 2).mean()
+                ent = entropy.mean()
+                loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * ent
+                self.opt.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                self.opt.step()
+                with torch.no_grad():
+                    stats["pg_loss"].append(float(pg_loss))
+                    stats["value_loss"].append(float(v_loss))
+                    stats["entropy"].append(float(ent))
+                    stats["approx_kl"].append(float(((ratio - 1) - log_ratio).mean()))
+                    stats["clip_fraction"].append(float(((ratio - 1).abs() > cfg.clip_range).float().mean()))
+        return {f"train/{k}": float(np.mean(v)) for k, v in stats.items()}
+
+    def reset_policy(self) -> None:
+        orthogonal_init(self.actor.net, 0.01)
+        if not self.actor.discrete:
+            with torch.no_grad():
+                self.actor.log_std.fill_(self.actor.log_std_init)
+        last = self.critic.net[-1]
+        nn.init.orthogonal_(last.weight, gain=1.0)
+        nn.init.zeros_(last.bias)
+        self._make_optimizer()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(), "opt": self.opt.state_dict(),
+                "obs_norm": None if self.obs_norm is None else self.obs_norm.state_dict(),
+                "gen": self.gen.get_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.opt.load_state_dict(state["opt"])
+        if self.obs_norm is not None:
+            self.obs_norm.load_state_dict(state["obs_norm"])
+        self.gen.set_state(state["gen"])
