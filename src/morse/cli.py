@@ -17,9 +17,19 @@ from collections.abc import Sequence
 _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ("train", None, "morse.trainer.cli", "train a policy and learn its reward weights"),
     ("demo", None, "morse.trainer.demo", "MORSE on the default task, with a plot of the run"),
-    ("experiment", "cartpole", "morse.benchmarks.cartpole", "multi-objective CartPole comparison (paper Sec. 4)"),
+    (
+        "experiment",
+        "cartpole",
+        "morse.benchmarks.cartpole",
+        "multi-objective CartPole comparison (paper Sec. 4)",
+    ),
     ("experiment", "mujoco", "morse.benchmarks.mujoco", "MuJoCo comparison and ablations (paper Sec. 5.2)"),
-    ("bench", "synthetic", "morse.benchmarks.synthetic", "outer loop on synthetic landscapes (paper Tables 1-2)"),
+    (
+        "bench",
+        "synthetic",
+        "morse.benchmarks.synthetic",
+        "outer loop on synthetic landscapes (paper Tables 1-2)",
+    ),
     ("bench", "ppo-vs-sb3", "morse.benchmarks.ppo_reference:vs", "our PPO vs SB3 PPO on standard Hopper-v5"),
     ("bench", "throughput", "morse.benchmarks.ppo_reference:throughput", "env steps/s: SB3, our PPO, MORSE"),
 ]

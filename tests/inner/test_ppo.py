@@ -27,28 +27,55 @@ class Target(gym.Env):
 
 
 def target_task() -> Task:
-    return Task(name="target", make_env=Target, terms={"score": "score"},
-                success=lambda ep: abs(float(ep.actions[-1][0]) - 0.5) < 0.2,
-                defaults={"algo": "ppo", "n_envs": 8, "n_steps": 32, "episode_steps": 1})
+    return Task(
+        name="target",
+        make_env=Target,
+        terms={"score": "score"},
+        success=lambda ep: abs(float(ep.actions[-1][0]) - 0.5) < 0.2,
+        defaults={"algo": "ppo", "n_envs": 8, "n_steps": 32, "episode_steps": 1},
+    )
 
 
 def test_ppo_learns_continuous_target():
-    res = train(target_task(), method="constant", algo="ppo", total_steps=20_000, seed=0,
-                init_weights={"task": 0.0, "score": 1.0}, learner={"lr": 3e-3, "batch_size": 64, "n_epochs": 4})
+    res = train(
+        target_task(),
+        method="constant",
+        algo="ppo",
+        total_steps=20_000,
+        seed=0,
+        init_weights={"task": 0.0, "score": 1.0},
+        learner={"lr": 3e-3, "batch_size": 64, "n_epochs": 4},
+    )
     assert res.success_rate > 0.8
 
 
 def test_ppo_learns_bandit_with_oracle_weights():
-    res = train(bandit_task(), method="oracle", algo="ppo", total_steps=6_000, seed=0,
-                learner={"lr": 3e-3, "batch_size": 64, "n_epochs": 4})
+    res = train(
+        bandit_task(),
+        method="oracle",
+        algo="ppo",
+        total_steps=6_000,
+        seed=0,
+        learner={"lr": 3e-3, "batch_size": 64, "n_epochs": 4},
+    )
     assert res.success_rate > 0.9
 
 
 def test_ppo_morse_resume_is_bit_for_bit(tmp_path):
     task = target_task()
-    cfg = TrainConfig(task="target", method="morse", algo="ppo", total_steps=256 * 24, seed=2, n_envs=8,
-                      n_steps=32, grad_every=2, explore_every=4, checkpoint_every=5,
-                      learner={"batch_size": 64, "n_epochs": 2})
+    cfg = TrainConfig(
+        task="target",
+        method="morse",
+        algo="ppo",
+        total_steps=256 * 24,
+        seed=2,
+        n_envs=8,
+        n_steps=32,
+        grad_every=2,
+        explore_every=4,
+        checkpoint_every=5,
+        learner={"batch_size": 64, "n_epochs": 2},
+    )
     full = run_training(cfg, tmp_path / "a", task=task, progress=False)
     run_training(cfg, tmp_path / "b", task=task, progress=False, stop_after_epochs=11)
     resumed = run_training(cfg, tmp_path / "b", task=task, resume=True, progress=False)

@@ -58,8 +58,13 @@ class _Counter:
         ib = int(np.argmax(values))
         xb = self.path[ib].copy()
         return OptimizeResult(
-            x_final=xb, f_final=float(values[ib]), x_best=xb.copy(), f_best=float(values[ib]),
-            path=np.asarray(self.path), values=values, returned_to_best=True,
+            x_final=xb,
+            f_final=float(values[ib]),
+            x_best=xb.copy(),
+            f_best=float(values[ib]),
+            path=np.asarray(self.path),
+            values=values,
+            returned_to_best=True,
         )
 
 
@@ -127,7 +132,11 @@ _FUNCS = {"random-search": random_search, "pycma": pycma, "optuna-tpe": optuna_t
 
 
 def run_baseline(
-    name: str, f: Objective, dim: int, bounds: tuple[float, float] = (-1.0, 1.0), budget: int = 100,
+    name: str,
+    f: Objective,
+    dim: int,
+    bounds: tuple[float, float] = (-1.0, 1.0),
+    budget: int = 100,
     seed: int = 0,
 ) -> OptimizeResult:
     """Run baseline ``name`` (one of :data:`BASELINES`).

@@ -40,7 +40,10 @@ class RunSpec:
 
 def _curve(history: list[dict[str, Any]]) -> list[list[Any]]:
     """Per epoch: ``[env_steps, success_rate, P, [weights...], event]``."""
-    return [[r["env_steps"], r["success_rate"], r["perf"], list(r["weights"].values()), r["event"]] for r in history]
+    return [
+        [r["env_steps"], r["success_rate"], r["perf"], list(r["weights"].values()), r["event"]]
+        for r in history
+    ]
 
 
 def _run_one(spec: RunSpec, run_root: str) -> dict[str, Any]:

@@ -91,8 +91,11 @@ def smooth_polynomial(seed: int, dim: int = 2) -> Landscape:
 
     def raw(x: torch.Tensor) -> torch.Tensor:
         t = _chebyshev(x, 6)  # [..., d, 7]
-        per_dim = torch.gather(t.unsqueeze(-3).expand(*t.shape[:-2], len(idx), dim, 7), -1,
-                               ks.expand(*t.shape[:-2], len(idx), dim).unsqueeze(-1)).squeeze(-1)
+        per_dim = torch.gather(
+            t.unsqueeze(-3).expand(*t.shape[:-2], len(idx), dim, 7),
+            -1,
+            ks.expand(*t.shape[:-2], len(idx), dim).unsqueeze(-1),
+        ).squeeze(-1)
         return (per_dim.prod(-1) * coef).sum(-1)
 
     return Landscape("SmoothPolynomial", seed, dim, raw)

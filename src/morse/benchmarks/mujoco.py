@@ -37,12 +37,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--level", nargs="+", default=["hard"], choices=["easy", "hard"])
     p.add_argument("--methods", nargs="+", default=["Oracle", "Gradient", "MORSE"], choices=list(LABELS))
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--steps", type=int, default=1_000_000, help="env steps per run, identical for every method")
+    p.add_argument(
+        "--steps", type=int, default=1_000_000, help="env steps per run, identical for every method"
+    )
     p.add_argument("--out", default="results/mujoco")
     p.add_argument("--runs-dir", default="runs/experiments/mujoco")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--calibrate", action="store_true",
-                   help="train the Oracle per env and check/recalibrate the success thresholds (App. A.2)")
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="train the Oracle per env and check/recalibrate the success thresholds (App. A.2)",
+    )
     p.add_argument("--calibration-steps", type=int, default=1_000_000)
 
 
@@ -59,14 +64,31 @@ def run(args: argparse.Namespace) -> int:
             learner = dict(task.defaults.get("ppo_config", {}))
             for label in args.methods:
                 for seed in range(args.seeds):
-                    cfg = TrainConfig(**{**base, "task": env, "task_kwargs": {"level": level},
-                                         "method": LABELS[label], "seed": seed, "total_steps": args.steps,
-                                         "learner": learner, "checkpoint_every": 5})
-                    specs.append(RunSpec(f"{env}/{level}/{label}/s{seed}", label, cfg, {"env": env, "level": level}))
+                    cfg = TrainConfig(
+                        **{
+                            **base,
+                            "task": env,
+                            "task_kwargs": {"level": level},
+                            "method": LABELS[label],
+                            "seed": seed,
+                            "total_steps": args.steps,
+                            "learner": learner,
+                            "checkpoint_every": 5,
+                        }
+                    )
+                    specs.append(
+                        RunSpec(f"{env}/{level}/{label}/s{seed}", label, cfg, {"env": env, "level": level})
+                    )
     out = Path(args.out)
     command = "morse experiment mujoco " + shlex.join(sys.argv[3:])
-    data = run_experiment(specs, out / "results.json", args.runs_dir, command, args.workers,
-                          summarize_fn=summarize_by(["env", "level", "method"]))
+    data = run_experiment(
+        specs,
+        out / "results.json",
+        args.runs_dir,
+        command,
+        args.workers,
+        summarize_fn=summarize_by(["env", "level", "method"]),
+    )
     write_report(data, out)
     print((out / "table.md").read_text())
     return 0
@@ -84,8 +106,18 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
     torch.set_num_threads(1)
     task = mujoco_task(env, "easy", TABLE_THRESHOLDS[env])
     base = {k: v for k, v in task.defaults.items() if k in TrainConfig.__dataclass_fields__}
-    cfg = TrainConfig(**{**base, "task": env, "task_kwargs": {"level": "easy"}, "method": "oracle", "seed": seed,
-                         "total_steps": steps, "learner": dict(task.defaults["ppo_config"]), "eval_episodes": 0})
+    cfg = TrainConfig(
+        **{
+            **base,
+            "task": env,
+            "task_kwargs": {"level": "easy"},
+            "method": "oracle",
+            "seed": seed,
+            "total_steps": steps,
+            "learner": dict(task.defaults["ppo_config"]),
+            "eval_episodes": 0,
+        }
+    )
     out = Path(run_root) / f"calibrate_{env}_s{seed}"
     run_training(cfg, out, task=task, resume=(out / "checkpoint.pt").is_file(), progress=False)
     trainer = Trainer(cfg, task)
@@ -98,7 +130,9 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
         stats.append((survived, float(ep.infos[-1]["x_position"]), float((-ep.terms["ctrl"]).max())))
         return False
 
-    probe = Task(task.name, task.make_env, task.terms, record, task.bounds, task.oracle, defaults=task.defaults)
+    probe = Task(
+        task.name, task.make_env, task.terms, record, task.bounds, task.oracle, defaults=task.defaults
+    )
     runner = TaskRunner(probe, 32, seed=10_000 + seed)
     runner.evaluate(trainer.learner.act, 320, seed=seed, obs_transform=trainer.learner.transform_obs)
     surv = np.array([s[0] for s in stats])
@@ -109,12 +143,23 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
     x_thr = float(np.floor(np.quantile(xf[surv], 0.05) * 100) / 100) if surv.any() else th.x_final
     c_thr = float(np.ceil(np.quantile(a2[surv], 0.95) * 1000) / 1000) if surv.any() else th.ctrl
     return {
-        "env": env, "seed": seed, "steps": steps, "episodes": len(stats), "survival_rate": float(surv.mean()),
+        "env": env,
+        "seed": seed,
+        "steps": steps,
+        "episodes": len(stats),
+        "survival_rate": float(surv.mean()),
         "final_x": {"min": float(xf.min()), "mean": float(xf.mean()), "max": float(xf.max())},
-        "max_action_sq_per_episode": {"min": float(a2.min()), "mean": float(a2.mean()), "max": float(a2.max())},
+        "max_action_sq_per_episode": {
+            "min": float(a2.min()),
+            "mean": float(a2.mean()),
+            "max": float(a2.max()),
+        },
         "table": {"x_final": th.x_final, "ctrl": th.ctrl, "oracle_success": table_success},
-        "recalibrated": {"x_final": x_thr, "ctrl": c_thr,
-                         "oracle_success": float(np.mean(surv & (xf > x_thr) & (a2 <= c_thr)))},
+        "recalibrated": {
+            "x_final": x_thr,
+            "ctrl": c_thr,
+            "oracle_success": float(np.mean(surv & (xf > x_thr) & (a2 <= c_thr))),
+        },
     }
 
 
@@ -127,23 +172,39 @@ def calibrate(args: argparse.Namespace) -> int:
     out = Path(args.out) / "calibration.json"
     ctx = mp.get_context("fork")
     with ctx.Pool(args.workers, maxtasksperchild=1) as pool:
-        rows = pool.starmap(_calibrate_one, [(env, args.calibration_steps, 0, args.runs_dir) for env in args.env])
-    atomic_write_json(out, {"command": "morse experiment mujoco " + shlex.join(sys.argv[3:]),
-                            "commit": git_commit(), "protocol": "App. A.2: train the Oracle (table weights) "
-                            "to convergence, roll out 320 episodes, set thresholds so that >= 90 % succeed "
-                            "(x: 5th percentile of surviving episodes' final x; ctrl: 95th percentile of their "
-                            "per-episode max ||a||^2)", "envs": rows})
+        rows = pool.starmap(
+            _calibrate_one, [(env, args.calibration_steps, 0, args.runs_dir) for env in args.env]
+        )
+    atomic_write_json(
+        out,
+        {
+            "command": "morse experiment mujoco " + shlex.join(sys.argv[3:]),
+            "commit": git_commit(),
+            "protocol": "App. A.2: train the Oracle (table weights) "
+            "to convergence, roll out 320 episodes, set thresholds so that >= 90 % succeed "
+            "(x: 5th percentile of surviving episodes' final x; ctrl: 95th percentile of their "
+            "per-episode max ||a||^2)",
+            "envs": rows,
+        },
+    )
     print(out.read_text())
     return 0
 
 
 def write_report(data: dict[str, Any], out: Path) -> None:
-    lines = ["# MuJoCo (PPO inner loop, 100-step episodes)", "", f"Command: `{data['command']}`, commit "
-             f"`{data['commit']}`.", "", "| env | level | method | success (mean) | 95 % CI | std | n |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "# MuJoCo (PPO inner loop, 100-step episodes)",
+        "",
+        f"Command: `{data['command']}`, commit `{data['commit']}`.",
+        "",
+        "| env | level | method | success (mean) | 95 % CI | std | n |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in data["summary"]:
-        lines.append(f"| {r['env']} | {r['level']} | {r['method']} | {r['mean']:.3f} | "
-                     f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] | {r['std']:.3f} | {r['n']} |")
+        lines.append(
+            f"| {r['env']} | {r['level']} | {r['method']} | {r['mean']:.3f} | "
+            f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] | {r['std']:.3f} | {r['n']} |"
+        )
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
     try:
         _plot_curves(data, out)
@@ -170,8 +231,12 @@ def _plot_curves(data: dict[str, Any], out: Path) -> None:
             m, s = np.nanmean(ys, 0), np.nanstd(ys, 0)
             ax.plot(steps, m, label=f"{label} (n={len(runs)})")
             ax.fill_between(steps, m - s, m + s, alpha=0.15)
-        ax.set(xlabel="environment steps", ylabel="success rate (recent episodes)", ylim=(-0.02, 1.02),
-               title=f"{env} {level}: mean +- std over seeds")
+        ax.set(
+            xlabel="environment steps",
+            ylabel="success rate (recent episodes)",
+            ylim=(-0.02, 1.02),
+            title=f"{env} {level}: mean +- std over seeds",
+        )
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(out / f"success_{env}_{level}.png", dpi=110)

@@ -49,9 +49,17 @@ def hopper_default_task() -> Task:
 
 def _morse_config(steps: int, seed: int, method: str = "constant") -> TrainConfig:
     return TrainConfig(
-        task="hopper-default-reward", method=method, algo="ppo", total_steps=steps, seed=seed,
-        n_envs=LAYOUT["n_envs"], n_steps=LAYOUT["n_steps"], persistent_episodes=True, eval_episodes=0,
-        init_weights={"task": 0.0, "forward": 1.0, "ctrl": 1.0, "survive": 1.0}, checkpoint_every=10**6,
+        task="hopper-default-reward",
+        method=method,
+        algo="ppo",
+        total_steps=steps,
+        seed=seed,
+        n_envs=LAYOUT["n_envs"],
+        n_steps=LAYOUT["n_steps"],
+        persistent_episodes=True,
+        eval_episodes=0,
+        init_weights={"task": 0.0, "forward": 1.0, "ctrl": 1.0, "survive": 1.0},
+        checkpoint_every=10**6,
         learner={"n_epochs": LAYOUT["n_epochs"], "batch_size": LAYOUT["batch_size"], "lr": LAYOUT["lr"]},
     )
 
@@ -61,11 +69,26 @@ def _sb3_model(seed: int) -> Any:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    venv = VecNormalize(make_vec_env(ENV_ID, n_envs=LAYOUT["n_envs"], seed=seed), norm_obs=True, norm_reward=False)
-    return sb3.PPO("MlpPolicy", venv, n_steps=LAYOUT["n_steps"], batch_size=LAYOUT["batch_size"],
-                   n_epochs=LAYOUT["n_epochs"], learning_rate=LAYOUT["lr"], gamma=0.99, gae_lambda=0.95,
-                   clip_range=0.2, ent_coef=0.0, vf_coef=0.5, max_grad_norm=1.0, seed=seed, verbose=0,
-                   device="cpu")
+    venv = VecNormalize(
+        make_vec_env(ENV_ID, n_envs=LAYOUT["n_envs"], seed=seed), norm_obs=True, norm_reward=False
+    )
+    return sb3.PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=LAYOUT["n_steps"],
+        batch_size=LAYOUT["batch_size"],
+        n_epochs=LAYOUT["n_epochs"],
+        learning_rate=LAYOUT["lr"],
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_range=0.2,
+        ent_coef=0.0,
+        vf_coef=0.5,
+        max_grad_norm=1.0,
+        seed=seed,
+        verbose=0,
+        device="cpu",
+    )
 
 
 def _final_return(episodes: list[tuple[int, float]], steps: int) -> float:
@@ -126,21 +149,41 @@ def add_vs_arguments(p: argparse.ArgumentParser) -> None:
 def run_vs(args: argparse.Namespace) -> int:
     out = Path(args.out)
     data = read_json(out) if out.is_file() else {}
-    done = {(impl, r["seed"]): r for impl in ("morse_ppo", "sb3_ppo") for r in data.get(impl, {}).get("runs", [])
-            if data.get("steps") == args.steps}
-    jobs = [(impl, s, args.steps) for s in range(args.seeds) for impl in ("morse_ppo", "sb3_ppo")
-            if (impl, s) not in done]
+    done = {
+        (impl, r["seed"]): r
+        for impl in ("morse_ppo", "sb3_ppo")
+        for r in data.get(impl, {}).get("runs", [])
+        if data.get("steps") == args.steps
+    }
+    jobs = [
+        (impl, s, args.steps)
+        for s in range(args.seeds)
+        for impl in ("morse_ppo", "sb3_ppo")
+        if (impl, s) not in done
+    ]
     command = "morse bench ppo-vs-sb3 " + shlex.join(sys.argv[3:])
 
     def write() -> None:
-        body: dict[str, Any] = {"command": command, "commit": git_commit(), "env": ENV_ID, "steps": args.steps,
-                                "layout": LAYOUT, "machine": f"{platform.machine()}, {mp.cpu_count()} cores"}
+        body: dict[str, Any] = {
+            "command": command,
+            "commit": git_commit(),
+            "env": ENV_ID,
+            "steps": args.steps,
+            "layout": LAYOUT,
+            "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
+        }
         for impl in ("morse_ppo", "sb3_ppo"):
             runs = sorted((r for (i, _), r in done.items() if i == impl), key=lambda r: r["seed"])
             if runs:
                 s = summarize([r["return"] for r in runs])
-                body[impl] = {"mean": s["mean"], "std": s["std"], "ci95": s["ci95"], "n": s["n"],
-                              "seeds": [r["seed"] for r in runs], "runs": runs}
+                body[impl] = {
+                    "mean": s["mean"],
+                    "std": s["std"],
+                    "ci95": s["ci95"],
+                    "n": s["n"],
+                    "seeds": [r["seed"] for r in runs],
+                    "runs": runs,
+                }
         if "morse_ppo" in body and "sb3_ppo" in body:
             body["ratio_of_means"] = body["morse_ppo"]["mean"] / body["sb3_ppo"]["mean"]
         atomic_write_json(out, body)
@@ -157,7 +200,9 @@ def run_vs(args: argparse.Namespace) -> int:
 
 
 def add_throughput_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--epochs", type=int, default=8, help="PPO iterations timed per configuration (+1 warm-up)")
+    p.add_argument(
+        "--epochs", type=int, default=8, help="PPO iterations timed per configuration (+1 warm-up)"
+    )
     p.add_argument("--out", default="results/throughput.json")
 
 
@@ -168,17 +213,30 @@ def _time_morse(method: str, epochs: int) -> dict[str, float]:
     task = mujoco_task("hopper", "hard") if method != "constant" else hopper_default_task()
     cfg = _morse_config(10**9, 0, method)
     if method != "constant":
-        cfg = TrainConfig(**{**cfg.to_dict(), "task": "hopper", "task_kwargs": {"level": "hard"},
-                             "init_weights": None, "persistent_episodes": False, "grad_every": 5,
-                             "explore_every": 25})
+        cfg = TrainConfig(
+            **{
+                **cfg.to_dict(),
+                "task": "hopper",
+                "task_kwargs": {"level": "hard"},
+                "init_weights": None,
+                "persistent_episodes": False,
+                "grad_every": 5,
+                "explore_every": 25,
+            }
+        )
     tr = Trainer(cfg, task)
     tr.run_epoch()  # warm-up
     t0 = time.perf_counter()
     for _ in range(epochs):
         tr.run_epoch()
     wall = time.perf_counter() - t0
-    return {"steps_per_s": epochs * cfg.steps_per_epoch / wall, "wall_s": wall, "epochs": epochs,
-            "hyper_steps": tr.log.grad_steps, "jumps": tr.log.jumps}
+    return {
+        "steps_per_s": epochs * cfg.steps_per_epoch / wall,
+        "wall_s": wall,
+        "epochs": epochs,
+        "hyper_steps": tr.log.grad_steps,
+        "jumps": tr.log.jumps,
+    }
 
 
 def _time_sb3(epochs: int) -> dict[str, float]:
@@ -195,11 +253,18 @@ def run_throughput(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(1)
-    res = {"sb3_ppo": _time_sb3(args.epochs), "morse_ppo_constant": _time_morse("constant", args.epochs),
-           "morse_full": _time_morse("morse", args.epochs)}
+    res = {
+        "sb3_ppo": _time_sb3(args.epochs),
+        "morse_ppo_constant": _time_morse("constant", args.epochs),
+        "morse_full": _time_morse("morse", args.epochs),
+    }
     body = {
-        "command": "morse bench throughput " + shlex.join(sys.argv[3:]), "commit": git_commit(), "env": ENV_ID,
-        "layout": LAYOUT, "torch_threads": 1, "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
+        "command": "morse bench throughput " + shlex.join(sys.argv[3:]),
+        "commit": git_commit(),
+        "env": ENV_ID,
+        "layout": LAYOUT,
+        "torch_threads": 1,
+        "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
         **res,
         "speedup_vs_sb3": res["morse_ppo_constant"]["steps_per_s"] / res["sb3_ppo"]["steps_per_s"],
         "morse_overhead": res["morse_ppo_constant"]["steps_per_s"] / res["morse_full"]["steps_per_s"] - 1.0,
@@ -207,4 +272,3 @@ def run_throughput(args: argparse.Namespace) -> int:
     atomic_write_json(args.out, body)
     print(Path(args.out).read_text())
     return 0
-

@@ -99,8 +99,9 @@ def run_one(key: str, family: str, function_seed: int, run_seed: int, budget: in
     if key in BASELINES:
         return run_baseline(key, f, DIM, budget=budget, seed=run_seed)
     method, sampler = key.split("/")
-    return optimize(f, DIM, budget=budget, method=method, sampler=sampler, explore_every=EXPLORE_EVERY,
-                    seed=run_seed)
+    return optimize(
+        f, DIM, budget=budget, method=method, sampler=sampler, explore_every=EXPLORE_EVERY, seed=run_seed
+    )
 
 
 def _job(job: tuple[str, str, int, tuple[int, ...], bool, int]) -> dict[str, Any]:
@@ -113,9 +114,13 @@ def _job(job: tuple[str, str, int, tuple[int, ...], bool, int]) -> dict[str, Any
         out["best"].append(res.f_best)
         if keep and i == 0:
             out["path"] = {
-                "path": res.path.tolist(), "values": res.values.tolist(), "resets": list(res.resets),
-                "returns": list(res.returns), "probes": list(res.probes),
-                "x_final": np.asarray(res.x_final).tolist(), "f_final": res.f_final,
+                "path": res.path.tolist(),
+                "values": res.values.tolist(),
+                "resets": list(res.resets),
+                "returns": list(res.returns),
+                "probes": list(res.probes),
+                "x_final": np.asarray(res.x_final).tolist(),
+                "f_final": res.f_final,
                 "scatter": key in BASELINES,
             }
     return out
@@ -126,12 +131,20 @@ def _init_worker() -> None:
 
 
 def run_jobs(
-    keys: Sequence[str], families: Sequence[str], function_seeds: Sequence[int], run_seeds: Sequence[int],
-    workers: int = 2, budget: int = BUDGET,
+    keys: Sequence[str],
+    families: Sequence[str],
+    function_seeds: Sequence[int],
+    run_seeds: Sequence[int],
+    workers: int = 2,
+    budget: int = BUDGET,
 ) -> dict[tuple[str, str, int], dict[str, Any]]:
     """Run every (key, family, function) job; results keyed by it (path kept for the first function)."""
-    jobs = [(k, fam, int(s), tuple(int(r) for r in run_seeds), s == function_seeds[0], budget)
-            for k in keys for fam in families for s in function_seeds]
+    jobs = [
+        (k, fam, int(s), tuple(int(r) for r in run_seeds), s == function_seeds[0], budget)
+        for k in keys
+        for fam in families
+        for s in function_seeds
+    ]
     jobs.sort(key=lambda j: _COST.get(j[0], 99))
     if workers <= 1:
         prev = torch.get_num_threads()
@@ -148,12 +161,22 @@ def run_jobs(
 
 def _cell(row: Row, landscape: str, final: list[float], best: list[float]) -> dict[str, Any]:
     s, b = summarize(final), summarize(best)
-    return {"table": row.table, "method": row.label, "landscape": landscape, **s,
-            "best_mean": b["mean"], "best_std": b["std"], "best_ci95": b["ci95"]}
+    return {
+        "table": row.table,
+        "method": row.label,
+        "landscape": landscape,
+        **s,
+        "best_mean": b["mean"],
+        "best_std": b["std"],
+        "best_ci95": b["ci95"],
+    }
 
 
-def build_cells(results: dict[tuple[str, str, int], dict[str, Any]], families: Sequence[str],
-                function_seeds: Sequence[int]) -> list[dict[str, Any]]:
+def build_cells(
+    results: dict[tuple[str, str, int], dict[str, Any]],
+    families: Sequence[str],
+    function_seeds: Sequence[int],
+) -> list[dict[str, Any]]:
     """One cell per (row, landscape), landscapes in the order of :data:`LANDSCAPES`."""
     cells = []
     for row in ROWS:
@@ -189,14 +212,18 @@ def format_table(cells: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     ]
 
     def block(title: str, rows: list[str], key: str, extra: list[str] = ()) -> None:
-        lines.extend([f"## {title}", "", "| | " + " | ".join(landscapes) + " |",
-                      "|---" * (len(landscapes) + 1) + "|"])
+        lines.extend(
+            [f"## {title}", "", "| | " + " | ".join(landscapes) + " |", "|---" * (len(landscapes) + 1) + "|"]
+        )
         for label in [*rows, *extra]:
             vals = []
             for ls in landscapes:
                 c = by[(label, ls)]
-                m, sd, ci = (c["mean"], c["std"], c["ci95"]) if key == "final" else (
-                    c["best_mean"], c["best_std"], c["best_ci95"])
+                m, sd, ci = (
+                    (c["mean"], c["std"], c["ci95"])
+                    if key == "final"
+                    else (c["best_mean"], c["best_std"], c["best_ci95"])
+                )
                 vals.append(f"{m:.3f} ({sd:.3f}) [{ci[0]:.3f}, {ci[1]:.3f}]")
             name = label if label in rows else f"*{label}* (Table 1)"
             lines.append(f"| {name} | " + " | ".join(vals) + " |")
@@ -205,25 +232,39 @@ def format_table(cells: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     for t, title in TABLE_TITLES.items():
         rows = [r.label for r in ROWS if r.table == t]
         block(title, rows, "final", ["MORSE"] if t == 3 else [])
-    block("Best-so-far (f_best: best value evaluated during the run)", list(dict.fromkeys(
-        r.label for r in ROWS)), "best")
+    block(
+        "Best-so-far (f_best: best value evaluated during the run)",
+        list(dict.fromkeys(r.label for r in ROWS)),
+        "best",
+    )
     return "\n".join(lines)
 
 
-def make_figures(out: Path, results: dict[tuple[str, str, int], dict[str, Any]], families: Sequence[str],
-                 function_seed: int) -> list[str]:
+def make_figures(
+    out: Path,
+    results: dict[tuple[str, str, int], dict[str, Any]],
+    families: Sequence[str],
+    function_seed: int,
+) -> list[str]:
     """``landscapes.png`` and one ``paths_<family>.png`` per family (first function, first run)."""
     from morse.plotting.synthetic import plot_landscapes, plot_paths
 
-    files = [plot_landscapes([make_landscape(fam, function_seed, DIM) for fam in families],
-                             out / "landscapes.png")]
+    files = [
+        plot_landscapes([make_landscape(fam, function_seed, DIM) for fam in families], out / "landscapes.png")
+    ]
     labels = {}
     for r in ROWS:
         labels.setdefault(r.run, r.label if r.run != "morse/rnd" else "MORSE (= RND)")
     for fam in families:
         runs = {labels[k]: results[(k, fam, function_seed)]["path"] for k in run_keys()}
-        files.append(plot_paths(make_landscape(fam, function_seed, DIM), runs, out / f"paths_{fam}.png",
-                                title=f"{fam} (seed {function_seed}): optimisation paths of run 0"))
+        files.append(
+            plot_paths(
+                make_landscape(fam, function_seed, DIM),
+                runs,
+                out / f"paths_{fam}.png",
+                title=f"{fam} (seed {function_seed}): optimisation paths of run 0",
+            )
+        )
     return [p.name for p in files]
 
 
@@ -239,10 +280,17 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--quick", action="store_true",
-                        help=f"{QUICK['functions']} functions x {QUICK['runs']} runs per family (< 60 s)")
-    parser.add_argument("--out", type=Path, default=Path("results/synthetic"),
-                        help="output folder (default: results/synthetic)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"{QUICK['functions']} functions x {QUICK['runs']} runs per family (< 60 s)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/synthetic"),
+        help="output folder (default: results/synthetic)",
+    )
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     # Hidden knobs for tests and for tuning on other instances than the reported ones.
@@ -270,9 +318,17 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     cells = build_cells(results, FAMILIES, function_seeds)
     meta = {
-        "command": _command(args), "commit": git_commit(), "budget": BUDGET, "wall_s": round(wall, 2),
-        "n_functions": size["functions"], "n_runs": size["runs"], "dim": DIM, "explore_every": EXPLORE_EVERY,
-        "families": list(FAMILIES), "function_seeds": function_seeds, "run_seeds": run_seeds,
+        "command": _command(args),
+        "commit": git_commit(),
+        "budget": BUDGET,
+        "wall_s": round(wall, 2),
+        "n_functions": size["functions"],
+        "n_runs": size["runs"],
+        "dim": DIM,
+        "explore_every": EXPLORE_EVERY,
+        "families": list(FAMILIES),
+        "function_seeds": function_seeds,
+        "run_seeds": run_seeds,
         "score": "f_final (f at the answer); best_* = f_best (best evaluated)",
         "tables": {str(k): v for k, v in TABLE_TITLES.items()},
     }

@@ -118,7 +118,7 @@ def mujoco_task(name: str, level: str = "easy", thresholds: Thresholds | None = 
         success=make_success(th),
         bounds=LEVELS[level],
         oracle=spec["oracle"],
-        description=f"{env_id}, {EPISODE_STEPS} steps: final x > {th.x_final}, ||a||^2 <= {th.ctrl} each step",
+        description=f"{env_id}, {EPISODE_STEPS} steps: final x > {th.x_final}, ||a||^2 <= {th.ctrl} per step",
         defaults={
             "algo": "ppo",
             "n_envs": 32,

@@ -34,7 +34,9 @@ class RunningNorm:
     def __call__(self, x: np.ndarray, update: bool = False) -> np.ndarray:
         if update:
             self.update(x)
-        return np.clip((x - self.mean) / np.sqrt(self.var + self.eps), -self.clip, self.clip).astype(np.float32)
+        return np.clip((x - self.mean) / np.sqrt(self.var + self.eps), -self.clip, self.clip).astype(
+            np.float32
+        )
 
     def state_dict(self) -> dict[str, Any]:
         return {"mean": self.mean.copy(), "var": self.var.copy(), "count": self.count}

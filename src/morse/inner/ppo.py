@@ -65,7 +65,9 @@ class PPOConfig:
 class PPO:
     """The PPO learner (implements :class:`morse.inner.base.Learner`)."""
 
-    def __init__(self, obs_dim: int, action_space: gym.Space, k: int, config: PPOConfig, seed: int = 0) -> None:
+    def __init__(
+        self, obs_dim: int, action_space: gym.Space, k: int, config: PPOConfig, seed: int = 0
+    ) -> None:
         self.cfg = config
         self.k = k
         self.actor = Actor(obs_dim, action_space, config.hidden, config.log_std_init)
@@ -105,8 +107,12 @@ class PPO:
     def params(self) -> dict[str, torch.Tensor]:
         return dict(self.actor.named_parameters())
 
-    def inner_objective(self, params: dict[str, torch.Tensor], batch: RolloutBatch, w: torch.Tensor) -> torch.Tensor:
-        return surrogate(self.actor, params, batch, shaped_advantage(batch, w)) - 0.5 * self.cfg.l2 * l2(params)
+    def inner_objective(
+        self, params: dict[str, torch.Tensor], batch: RolloutBatch, w: torch.Tensor
+    ) -> torch.Tensor:
+        return surrogate(self.actor, params, batch, shaped_advantage(batch, w)) - 0.5 * self.cfg.l2 * l2(
+            params
+        )
 
     def task_objective(self, params: dict[str, torch.Tensor], batch: RolloutBatch) -> torch.Tensor:
         return surrogate(self.actor, params, batch, batch.advantages[..., 0])
@@ -121,8 +127,13 @@ class PPO:
         returns = batch.returns.reshape(n, self.k)
         old_values = batch.values.reshape(n, self.k)
         params = list(self.actor.parameters()) + list(self.critic.parameters())
-        stats: dict[str, list[float]] = {"pg_loss": [], "value_loss": [], "entropy": [], "approx_kl": [],
-                                         "clip_fraction": []}
+        stats: dict[str, list[float]] = {
+            "pg_loss": [],
+            "value_loss": [],
+            "entropy": [],
+            "approx_kl": [],
+            "clip_fraction": [],
+        }
         for _ in range(cfg.n_epochs):
             perm = torch.randperm(n, generator=self.gen)
             for start in range(0, n, cfg.batch_size):
@@ -144,7 +155,9 @@ class PPO:
                 if cfg.clip_range_vf is None:
                     v_loss = ((values - returns[idx]) ** 2).mean()
                 else:
-                    v_clipped = old_values[idx] + (values - old_values[idx]).clamp(-cfg.clip_range_vf, cfg.clip_range_vf)
+                    v_clipped = old_values[idx] + (values - old_values[idx]).clamp(
+                        -cfg.clip_range_vf, cfg.clip_range_vf
+                    )
                     v_loss = torch.max((values - returns[idx]) ** 2, (v_clipped - returns[idx]) ** 2).mean()
                 ent = entropy.mean()
                 loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * ent
@@ -171,9 +184,13 @@ class PPO:
         self._make_optimizer()
 
     def state_dict(self) -> dict[str, Any]:
-        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(), "opt": self.opt.state_dict(),
-                "obs_norm": None if self.obs_norm is None else self.obs_norm.state_dict(),
-                "gen": self.gen.get_state()}
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "opt": self.opt.state_dict(),
+            "obs_norm": None if self.obs_norm is None else self.obs_norm.state_dict(),
+            "gen": self.gen.get_state(),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.actor.load_state_dict(state["actor"])

@@ -102,7 +102,7 @@ class TaskRunner:
     def collect(
         self, policy: Policy, n_steps: int, epoch: int, obs_transform: ObsTransform | None = None
     ) -> tuple[RolloutBatch, list[EpisodeRecord]]:
-        """Run ``n_steps`` steps in every env, from fresh resets (or where the last call stopped, if persistent).
+        """Run ``n_steps`` steps in every env from fresh resets (persistent: from where the last call ended).
 
         Args:
             policy: ``obs [N, obs_dim] -> (actions, logp [N])``, on policy-space observations.

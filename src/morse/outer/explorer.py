@@ -64,8 +64,14 @@ class ExplorerConfig:
         if name == "morse":
             # min_jump_prob = 1: jump whenever improvement stalls below P = 1 (tuned on landscape seeds
             # 100..109: average 0.900 with the paper's 1 - P, 0.914 with a floor of 0.5, 0.943 with 1.0).
-            return cls(gate="performance", alpha=alpha, rebase_after_jump=True, reserve=explore_every,
-                       return_to_best=True, min_jump_prob=1.0)
+            return cls(
+                gate="performance",
+                alpha=alpha,
+                rebase_after_jump=True,
+                reserve=explore_every,
+                return_to_best=True,
+                min_jump_prob=1.0,
+            )
         raise ValueError(f"unknown explorer preset {name!r}; valid choices: none, periodic, paper, morse")
 
 
@@ -171,8 +177,11 @@ class Explorer:
         return {
             "history_x": [x.tolist() for x in self.history_x],
             "history_f": list(self.history_f),
-            "best": {"x": None if self.best.x is None else self.best.x.tolist(), "f": self.best.f,
-                     "payload": self.best.payload},
+            "best": {
+                "x": None if self.best.x is None else self.best.x.tolist(),
+                "f": self.best.f,
+                "payload": self.best.payload,
+            },
             "ref_perf": self.ref_perf,
             "n_jumps": self.n_jumps,
             "n_returns": self.n_returns,

@@ -209,7 +209,14 @@ def optimize(
     x_fin, f_fin, returned = explorer.final(x_last, f_last)
     ib = int(np.argmax(values))
     return OptimizeResult(
-        x_final=np.asarray(x_fin), f_final=float(f_fin), x_best=path[ib].copy(), f_best=float(values[ib]),
-        path=np.asarray(path), values=np.asarray(values), resets=resets, returns=returns,
-        returned_to_best=returned, probes=probes,
+        x_final=np.asarray(x_fin),
+        f_final=float(f_fin),
+        x_best=path[ib].copy(),
+        f_best=float(values[ib]),
+        path=np.asarray(path),
+        values=np.asarray(values),
+        resets=resets,
+        returns=returns,
+        returned_to_best=returned,
+        probes=probes,
     )

@@ -122,9 +122,7 @@ class RNDNovelty:
         self.optim.load_state_dict(state["optim"])
 
 
-def softmax_choice(
-    scores: np.ndarray, tau: float, rng: np.random.Generator, k: int = 1
-) -> np.ndarray:
+def softmax_choice(scores: np.ndarray, tau: float, rng: np.random.Generator, k: int = 1) -> np.ndarray:
     """Sample ``k`` distinct indices with probabilities ``softmax(tau * scores)``.
 
     Args:

@@ -39,8 +39,15 @@ def _heat(ax: Any, f: Landscape) -> Any:
     xx, yy, zz = _grid(f)
     im = ax.contourf(xx, yy, zz, levels=30, cmap="viridis", vmin=0.0, vmax=1.0)
     ax.contour(xx, yy, zz, levels=10, colors="white", linewidths=0.3, alpha=0.5)
-    ax.plot(*f.argmax, marker="*", color="gold", markeredgecolor="black", markersize=12, linestyle="none",
-            clip_on=False)
+    ax.plot(
+        *f.argmax,
+        marker="*",
+        color="gold",
+        markeredgecolor="black",
+        markersize=12,
+        linestyle="none",
+        clip_on=False,
+    )
     ax.set_xlim(-1, 1)
     ax.set_ylim(-1, 1)
     ax.set_aspect("equal")

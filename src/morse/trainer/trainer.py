@@ -208,12 +208,18 @@ class Trainer:
         ``inner_converge_tol`` (relative), or fewer than two windows passed since the last jump, the check is
         postponed, for at most ``inner_patience`` windows after a jump.
         """
-        if self.spec.explorer != "morse" or self.since_jump > self.cfg.inner_patience * self.cfg.explore_every:
+        if (
+            self.spec.explorer != "morse"
+            or self.since_jump > self.cfg.inner_patience * self.cfg.explore_every
+        ):
             return False
         if not self.win_prev or not self.win_cur:
             return True  # fewer than two windows since the jump: too early to call it converged
         c = self.weights.constant()
-        prev, cur = float(np.mean(np.asarray(self.win_prev) @ c)), float(np.mean(np.asarray(self.win_cur) @ c))
+        prev, cur = (
+            float(np.mean(np.asarray(self.win_prev) @ c)),
+            float(np.mean(np.asarray(self.win_cur) @ c)),
+        )
         return cur - prev > self.cfg.inner_converge_tol * 0.5 * (abs(prev) + abs(cur)) + 1e-9
 
     def perf(self) -> float | None:
@@ -241,7 +247,9 @@ class Trainer:
                 self._jump(self.rng.uniform(*self.task.bounds, size=len(self.names)), reset_policy=False)
                 event = "random-reset"
         train_stats = self.learner.update(batch, self.weights(batch.obs))
-        self.win_cur.extend([float(r.success), *(r.term_sums[n] for n in self.task.term_names)] for r in records)
+        self.win_cur.extend(
+            [float(r.success), *(r.term_sums[n] for n in self.task.term_names)] for r in records
+        )
         self.since_jump += 1
         if self.explorer is not None and (e + 1) % cfg.explore_every == 0 and perf is not None:
             if self._inner_still_improving():
