@@ -46,7 +46,7 @@ def _curve(history: list[dict[str, Any]]) -> list[list[Any]]:
     ]
 
 
-def _run_one(spec: RunSpec, run_root: str) -> dict[str, Any]:
+def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
     import torch
 
     from morse.trainer.api import run_training
@@ -71,6 +71,7 @@ def _run_one(spec: RunSpec, run_root: str) -> dict[str, Any]:
         "method": spec.label,
         "seed": spec.config.seed,
         **spec.meta,
+        "commit": commit,
         "success_rate": res.success_rate,
         "env_steps": res.env_steps,
         "final_weights": res.weights,
@@ -82,7 +83,7 @@ def _run_one(spec: RunSpec, run_root: str) -> dict[str, Any]:
     }
 
 
-def _star(args: tuple[RunSpec, str]) -> dict[str, Any]:
+def _star(args: tuple[RunSpec, str, str]) -> dict[str, Any]:
     return _run_one(*args)
 
 
@@ -119,11 +120,13 @@ def run_experiment(
     summarize_fn = summarize_fn or summarize_by(["method"])
     log(f"{len(done)} runs already finished, {len(todo)} to go -> {results_path}")
 
+    commit = git_commit()  # the code this invocation runs, taken once at launch (each run row has its own)
+
     def write(runs: list[dict[str, Any]]) -> dict[str, Any]:
         ok = [r for r in runs if "error" not in r]
         out = {
             "command": command,
-            "commit": git_commit(),
+            "commit": commit,
             **(extra or {}),
             "runs": runs,
             "summary": summarize_fn(ok),
@@ -136,7 +139,7 @@ def run_experiment(
     if not todo:
         return out
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-    args = [(s, str(run_root)) for s in todo]
+    args = [(s, str(run_root), commit) for s in todo]
     with ctx.Pool(max(1, workers), maxtasksperchild=1) as pool:
         for i, row in enumerate(pool.imap_unordered(_star, args), 1):
             runs = [r for r in runs if r["key"] != row["key"]] + [row]

@@ -31,6 +31,7 @@ class MethodSpec:
         reset_policy: On a jump, reset the actor and the critic's last layer.
         random_reset_every: Gradient w/ Reset: random new weights every this many gradient updates.
         oracle: Use the task's oracle weights, constant.
+        gate: Override of the explorer preset's gate (``always``: jump at every check, whatever P).
     """
 
     gradient: bool = False
@@ -39,6 +40,7 @@ class MethodSpec:
     reset_policy: bool = True
     random_reset_every: int = 0
     oracle: bool = False
+    gate: str | None = None
 
 
 def method_spec(method: str) -> MethodSpec:
@@ -55,7 +57,7 @@ def method_spec(method: str) -> MethodSpec:
         "morse-paper": MethodSpec(gradient=True, explorer="paper"),
         "morse": MethodSpec(gradient=True, explorer="morse"),
         "morse-no-gradient": MethodSpec(gradient=False, explorer="morse"),
-        "morse-no-performance": MethodSpec(gradient=True, explorer="periodic"),
+        "morse-no-performance": MethodSpec(gradient=True, explorer="morse", gate="always"),
         "morse-no-novelty": MethodSpec(gradient=True, explorer="morse", sampler="random"),
         "morse-no-policy-reset": MethodSpec(gradient=True, explorer="morse", reset_policy=False),
     }

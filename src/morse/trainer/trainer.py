@@ -11,6 +11,7 @@ returning to it restores both.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -91,11 +92,10 @@ class Trainer:
                     f"sampler {self.spec.sampler!r} needs candidate evaluations, which RL does "
                     f"not provide; use random, rnd or bo"
                 )
-            self.explorer = Explorer(
-                sampler,
-                ExplorerConfig.preset(self.spec.explorer, config.explore_every, config.alpha),
-                self.rng,
-            )
+            ecfg = ExplorerConfig.preset(self.spec.explorer, config.explore_every, config.alpha)
+            if self.spec.gate is not None:
+                ecfg = dataclasses.replace(ecfg, gate=self.spec.gate)
+            self.explorer = Explorer(sampler, ecfg, self.rng)
         self.log = EpochLog()
         self.recent: deque[bool] = deque(maxlen=config.perf_episodes)
         self.best_state: dict[str, Any] | None = None
