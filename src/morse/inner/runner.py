@@ -89,9 +89,10 @@ class TaskRunner:
             )
         return arr
 
-    def _env_action(self, a: np.ndarray) -> Any:
+    def _env_actions(self, a: np.ndarray) -> Any:
+        """Actions as the envs take them: ints for Discrete, clipped to the box (once for all envs) for Box."""
         if self.discrete:
-            return int(a)
+            return [int(x) for x in a]
         return np.clip(a, self.action_space.low, self.action_space.high)
 
     def close(self) -> None:
@@ -136,10 +137,10 @@ class TaskRunner:
             a_t, logp_t = policy(torch.as_tensor(pobs))
             acts.append(a_t)
             logps.append(logp_t)
-            a_np = a_t.numpy()
+            a_np = self._env_actions(a_t.numpy())
             for i, env in enumerate(self.envs):
                 tr = traces[i]
-                act = self._env_action(a_np[i])
+                act = a_np[i]
                 nxt, _, terminated, truncated, info = env.step(act)
                 nxt = self._obs(nxt, i, t)
                 where = f"env {i}, step {t} of epoch {epoch}, episode {self.episodes_done}"
