@@ -32,6 +32,7 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ),
     ("bench", "ppo-vs-sb3", "morse.benchmarks.ppo_reference:vs", "our PPO vs SB3 PPO on standard Hopper-v5"),
     ("bench", "throughput", "morse.benchmarks.ppo_reference:throughput", "env steps/s: SB3, our PPO, MORSE"),
+    ("bench", "overhead", "morse.benchmarks.ppo_reference:overhead", "outer-loop cost on cartpole-mo"),
 ]
 
 

@@ -272,3 +272,42 @@ def run_throughput(args: argparse.Namespace) -> int:
     atomic_write_json(args.out, body)
     print(Path(args.out).read_text())
     return 0
+
+
+def add_overhead_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=int, default=50_000)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", default="results/overhead_cartpole.json")
+
+
+def run_overhead(args: argparse.Namespace) -> int:
+    """Wall time of ``constant``, ``gradient`` and ``morse`` on cartpole-mo at equal env steps."""
+    import torch
+
+    from morse.trainer.api import train
+
+    torch.set_num_threads(1)
+    methods = ("constant", "gradient", "morse")
+    walls: dict[str, list[float]] = {m: [] for m in methods}
+    for rep in range(args.repeats):  # interleaved, so drifting machine load hits every method alike
+        for m in methods:
+            t0 = time.perf_counter()
+            train("cartpole-mo", method=m, total_steps=args.steps, seed=rep, eval_episodes=1)
+            walls[m].append(time.perf_counter() - t0)
+    base = float(np.mean(walls["constant"]))
+    body = {
+        "command": "morse bench overhead " + shlex.join(sys.argv[3:]),
+        "commit": git_commit(),
+        "task": "cartpole-mo",
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "torch_threads": 1,
+        "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
+        "wall_s": {m: {**summarize(w), "runs": w} for m, w in walls.items()},
+        "overhead_vs_constant": {
+            m: float(np.mean(w)) / base - 1.0 for m, w in walls.items() if m != "constant"
+        },
+    }
+    atomic_write_json(args.out, body)
+    print(Path(args.out).read_text())
+    return 0

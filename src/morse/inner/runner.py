@@ -90,7 +90,7 @@ class TaskRunner:
         return arr
 
     def _env_actions(self, a: np.ndarray) -> Any:
-        """Actions as the envs take them: ints for Discrete, clipped to the box (once for all envs) for Box."""
+        """Actions as the envs take them: ints (Discrete), or clipped to the box once for all envs (Box)."""
         if self.discrete:
             return [int(x) for x in a]
         return np.clip(a, self.action_space.low, self.action_space.high)

@@ -154,7 +154,9 @@ class TrainConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if int(self.eval_episodes) < 0:
-            raise ValueError(f"eval_episodes must be >= 0 (0 skips the final evaluation), got {self.eval_episodes}")
+            raise ValueError(
+                f"eval_episodes must be >= 0 (0 skips the final evaluation), got {self.eval_episodes}"
+            )
         if self.min_weight_updates > self.max_weight_updates:
             raise ValueError("min_weight_updates must be <= max_weight_updates")
 
