@@ -140,8 +140,13 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
     a2 = np.array([s[2] for s in stats])
     th = TABLE_THRESHOLDS[env]
     table_success = float(np.mean(surv & (xf > th.x_final) & (a2 <= th.ctrl)))
-    x_thr = float(np.floor(np.quantile(xf[surv], 0.05) * 100) / 100) if surv.any() else th.x_final
-    c_thr = float(np.ceil(np.quantile(a2[surv], 0.95) * 1000) / 1000) if surv.any() else th.ctrl
+    # Keep each table threshold the Oracle already meets in >= 95 % of its surviving episodes; move the
+    # others to the 5th (x) / 95th (ctrl) percentile of those episodes.
+    x_thr, c_thr = th.x_final, th.ctrl
+    if surv.any() and np.mean(xf[surv] > th.x_final) < 0.95:
+        x_thr = float(np.floor(np.quantile(xf[surv], 0.05) * 100) / 100)
+    if surv.any() and np.mean(a2[surv] <= th.ctrl) < 0.95:
+        c_thr = float(np.ceil(np.quantile(a2[surv], 0.95) * 1000) / 1000)
     return {
         "env": env,
         "seed": seed,
@@ -155,9 +160,11 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
             "max": float(a2.max()),
         },
         "table": {"x_final": th.x_final, "ctrl": th.ctrl, "oracle_success": table_success},
+        "action_dim_max_sq": int(task.make_env().action_space.shape[0]),
         "recalibrated": {
             "x_final": x_thr,
             "ctrl": c_thr,
+            "ctrl_vacuous": bool(c_thr >= task.make_env().action_space.shape[0]),
             "oracle_success": float(np.mean(surv & (xf > x_thr) & (a2 <= c_thr))),
         },
     }
@@ -181,9 +188,9 @@ def calibrate(args: argparse.Namespace) -> int:
             "command": "morse experiment mujoco " + shlex.join(sys.argv[3:]),
             "commit": git_commit(),
             "protocol": "App. A.2: train the Oracle (table weights) "
-            "to convergence, roll out 320 episodes, set thresholds so that >= 90 % succeed "
-            "(x: 5th percentile of surviving episodes' final x; ctrl: 95th percentile of their "
-            "per-episode max ||a||^2)",
+            "for calibration_steps, roll out 320 episodes; keep each table threshold the Oracle meets in "
+            ">= 95 % of surviving episodes, move the others to the 5th percentile of final x / the 95th "
+            "percentile of the per-episode max ||a||^2 of those episodes; ctrl >= action dim is vacuous",
             "envs": rows,
         },
     )

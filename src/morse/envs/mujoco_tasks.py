@@ -41,8 +41,17 @@ TABLE_THRESHOLDS = {
     "hopper": Thresholds(0.8, 0.004),
     "walker2d": Thresholds(0.8, 0.006),
 }
-#: Thresholds in use (the table's unless recalibration was needed; see the module docstring).
-THRESHOLDS = dict(TABLE_THRESHOLDS)
+#: Thresholds in use, from ``morse experiment mujoco --calibrate`` (results/mujoco/calibration.json): the
+#: Oracle trained 1M steps with our PPO meets none of the table's control thresholds (its actions hit the
+#: box, ``||a||^2 = dim``, at some step of every episode), nor HalfCheetah's x > 5 (it reaches 0.87 on
+#: average) nor Walker2d's x > 0.8 (it learns to stand: final x 0.09 on average). Hopper's and Walker2d's
+#: recalibrated control limits equal the action dimension, i.e. they cannot bind; Walker2d's task reduces to
+#: "survive 100 steps and end at x > 0" and is not a meaningful benchmark until its Oracle walks.
+THRESHOLDS = {
+    "halfcheetah": Thresholds(0.28, 3.218),  # Oracle success 0.90 (table's: 0.00)
+    "hopper": Thresholds(0.8, 3.0),  # Oracle success 0.99 (table's: 0.00)
+    "walker2d": Thresholds(0.0, 6.0),  # Oracle success 0.96 (table's: 0.00)
+}
 
 _SPECS: dict[str, dict[str, Any]] = {
     "halfcheetah": {
