@@ -289,6 +289,8 @@ def run_overhead(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     methods = ("constant", "gradient", "morse")
     walls: dict[str, list[float]] = {m: [] for m in methods}
+    for m in methods:  # warm-up: one-time imports and allocations must not land on the first timed method
+        train("cartpole-mo", method=m, total_steps=2_000, seed=0, eval_episodes=1)
     for rep in range(args.repeats):  # interleaved, so drifting machine load hits every method alike
         for m in methods:
             t0 = time.perf_counter()
