@@ -215,6 +215,7 @@ def write_report(data: dict[str, Any], out: Path) -> None:
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
     try:
         _plot_curves(data, out)
+        _plot_weights(data, out)
     except ImportError:
         pass
 
@@ -248,6 +249,25 @@ def _plot_curves(data: dict[str, Any], out: Path) -> None:
         fig.tight_layout()
         fig.savefig(out / f"success_{env}_{level}.png", dpi=110)
         plt.close(fig)
+
+
+def _plot_weights(data: dict[str, Any], out: Path) -> None:
+    from morse.envs.mujoco_tasks import mujoco_task
+    from morse.plotting.mujoco import plot_success_landscape, plot_weight_pca
+
+    for env, level in sorted({(r["env"], r["level"]) for r in data["runs"] if "curve" in r}):
+        runs = [r for r in data["runs"] if (r["env"], r["level"]) == (env, level) and "curve" in r]
+        task = mujoco_task(env, level)
+        oracle = task.weight_vector(task.oracle, "oracle")
+        if any(r["method"] != "Oracle" for r in runs):
+            plot_weight_pca(
+                [r for r in runs if r["method"] != "Oracle"],
+                out / f"weights_pca_{env}_{level}.png",
+                f"{env} {level}: weights per outer step (red x: jump landings)",
+            )
+        plot_success_landscape(
+            runs, out / f"landscape_{env}_{level}.png", f"{env} {level}: success over weights", oracle
+        )
 
 
 def report_only(out: str | Path) -> None:
