@@ -14,17 +14,35 @@ def _run(method, seed, rng, jump_at=None):
         if e == jump_at:
             w = rng.uniform(-1, 1, 4)
         w = np.clip(w + rng.normal(0, 0.05, 4), -1, 1)
-        curve.append([16384 * (e + 1), float(rng.uniform()), float(rng.uniform()), w.tolist(),
-                      "jump" if e == jump_at else None])
-    return {"key": f"hopper/hard/{method}/s{seed}", "method": method, "seed": seed, "env": "hopper",
-            "level": "hard", "success_rate": float(rng.uniform()), "curve": curve}
+        curve.append(
+            [
+                16384 * (e + 1),
+                float(rng.uniform()),
+                float(rng.uniform()),
+                w.tolist(),
+                "jump" if e == jump_at else None,
+            ]
+        )
+    return {
+        "key": f"hopper/hard/{method}/s{seed}",
+        "method": method,
+        "seed": seed,
+        "env": "hopper",
+        "level": "hard",
+        "success_rate": float(rng.uniform()),
+        "curve": curve,
+    }
 
 
 def test_report_writes_table_and_figures(tmp_path):
     rng = np.random.default_rng(0)
     runs = [_run("MORSE", s, rng, jump_at=5) for s in range(2)] + [_run("Gradient", s, rng) for s in range(2)]
-    data = {"command": "test", "commit": "abc", "runs": runs,
-            "summary": summarize_by(["env", "level", "method"])(runs)}
+    data = {
+        "command": "test",
+        "commit": "abc",
+        "runs": runs,
+        "summary": summarize_by(["env", "level", "method"])(runs),
+    }
     write_report(data, tmp_path)
     table = (tmp_path / "table.md").read_text()
     assert "| hopper | hard | MORSE |" in table and "| hopper | hard | Gradient |" in table
