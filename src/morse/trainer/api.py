@@ -111,6 +111,8 @@ def run_training(
             unit="step",
             desc=f"{trainer.task.name} {config.method}",
             leave=False,
+            mininterval=0.5,
+            disable=None,  # no bar when stderr is not a terminal (logs, CI)
         )
     ran = 0
     with run.metrics_file.open("a") as mf:

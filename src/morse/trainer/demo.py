@@ -30,6 +30,6 @@ def run(args: argparse.Namespace) -> int:
     print("final weights:   " + ", ".join(f"{k}={v:+.3f}" for k, v in res.weights.items()))
     jumps = sum(r["event"] == "jump" for r in res.history)
     print(f"exploration jumps: {jumps}; training env steps: {res.env_steps}; wall time {res.wall_s:.0f} s")
-    print(f"success rate of the final policy (fresh {100} episodes): {res.success_rate:.2f}")
+    print(f"success rate of the final policy (100 fresh episodes): {res.success_rate:.2f}")
     print(f"run directory: {res.run_dir} (metrics.jsonl, summary.json, {png.name})")
     return 0
