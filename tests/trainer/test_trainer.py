@@ -92,3 +92,43 @@ def test_invalid_settings_are_refused(bandit):
         train(bandit_task(oracle=None), method="oracle", total_steps=100)
     with pytest.raises(ValueError, match=r"unknown reinforce settings \['bogus'\]"):
         train(bandit, total_steps=100, learner={"bogus": 1})
+
+
+def test_hypergradient_through_weights_tensor_equals_direct(bandit):
+    """dJ/dphi via U = dJ/dW chained through w_phi(s) equals d/dphi [v . dG/dtheta] taken directly."""
+    import torch
+
+    from morse.outer.hypergrad import mixed_vjp, neumann_solve
+    from morse.trainer.trainer import Trainer
+
+    tr = Trainer(
+        TrainConfig(task="bandit", method="gradient", total_steps=640, seed=0, n_envs=8, n_steps=8), bandit
+    )
+    with torch.no_grad():  # make w(s) state-dependent for real
+        tr.weights.delta[-1].weight.normal_(0, 0.3)
+    batch, _ = tr.runner.collect(tr.learner.act, 8, 0, tr.learner.transform_obs)
+    batch.obs = batch.obs + torch.randn_like(batch.obs)  # varied states
+    tr.learner.prepare(batch)
+    names = [n for n, _ in tr.learner.actor.named_parameters()]
+    theta = [p for _, p in tr.learner.actor.named_parameters()]
+    phi = list(tr.weights.parameters())
+
+    def g_direct(th, _ph):
+        return tr.learner.inner_objective(dict(zip(names, th, strict=True)), batch, tr.weights(batch.obs))
+
+    def j(th):
+        return tr.learner.task_objective(dict(zip(names, th, strict=True)), batch)
+
+    sol = neumann_solve(g_direct, j, theta, phi, growth_tol=1e9)
+    direct = mixed_vjp(g_direct, theta, phi, sol.v)
+    w = tr.weights(batch.obs).detach().requires_grad_(True)
+    (u,) = mixed_vjp(
+        lambda th, ph: tr.learner.inner_objective(dict(zip(names, th, strict=True)), batch, ph[0]),
+        theta,
+        [w],
+        sol.v,
+    )
+    chained = torch.autograd.grad(tr.weights(batch.obs), phi, grad_outputs=u)
+    assert all(float(g.abs().sum()) > 0 for g in direct)  # both c and delta_psi get a signal
+    for a, b in zip(direct, chained, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)

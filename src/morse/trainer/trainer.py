@@ -126,18 +126,20 @@ class Trainer:
     def _hyper_step(self, batch: Any) -> float | None:
         """One outer step: solve ``v = A^{-1} g_J`` once, then 3..10 weight updates up the hypergradient.
 
-        Returns the norm of the first hypergradient, or None when the Neumann series diverged (skipped).
+        ``G`` depends on phi only through the weights tensor ``W = w_phi(s)`` (``[T, N, K]``) and is linear in
+        it, so ``U = dJ/dW = d/dW [v . dG/dtheta]`` is computed once per outer step (:func:`mixed_vjp` with
+        ``W`` as the outer variable) and each update only back-propagates ``U`` through the weights network:
+        ``dJ/dphi = U . dW/dphi``. Returns the norm of the first hypergradient, or None when the Neumann
+        series diverged (skipped).
         """
         cfg = self.cfg
         names = [n for n, _ in self.learner.actor.named_parameters()]
         theta = [p for _, p in self.learner.actor.named_parameters()]
         phi = list(self.weights.parameters())
+        w_tensor = self.weights(batch.obs).detach().requires_grad_(True)
 
-        def inner(th: list[torch.Tensor], _ph: list[torch.Tensor]) -> torch.Tensor:
-            # phi enters through the weights module, whose parameters are exactly `phi`.
-            return self.learner.inner_objective(
-                dict(zip(names, th, strict=True)), batch, self.weights(batch.obs)
-            )
+        def inner(th: list[torch.Tensor], ph: list[torch.Tensor]) -> torch.Tensor:
+            return self.learner.inner_objective(dict(zip(names, th, strict=True)), batch, ph[0])
 
         def outer(th: list[torch.Tensor]) -> torch.Tensor:
             return self.learner.task_objective(dict(zip(names, th, strict=True)), batch)
@@ -147,7 +149,7 @@ class Trainer:
             inner,
             outer,
             theta,
-            phi,
+            [w_tensor],
             neumann_steps=cfg.neumann_steps,
             neumann_lr=cfg.neumann_lr,
             first_order=cfg.first_order,
@@ -155,14 +157,16 @@ class Trainer:
         if sol.skipped:
             self.log.neumann_skips += 1
             return None
+        (dj_dw,) = mixed_vjp(inner, theta, [w_tensor], sol.v)
+        if not torch.isfinite(dj_dw).all():
+            self.log.neumann_skips += 1
+            return None
         first_norm = None
         for it in range(cfg.max_weight_updates):
             before = self.weights.constant()
-            grads = mixed_vjp(inner, theta, phi, sol.v)
+            grads = torch.autograd.grad(self.weights(batch.obs), phi, grad_outputs=dj_dw, allow_unused=True)
+            grads = [torch.zeros_like(p) if g is None else g for g, p in zip(grads, phi, strict=True)]
             norm = float(torch.sqrt(sum((g.double() ** 2).sum() for g in grads)))
-            if not np.isfinite(norm):
-                self.log.neumann_skips += 1
-                break
             first_norm = norm if first_norm is None else first_norm
             scale = min(1.0, cfg.hyper_max_norm / norm) if norm > 0 else 0.0
             self.weight_opt.zero_grad(set_to_none=True)
