@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import platform
 import shlex
 import sys
@@ -305,6 +306,7 @@ def run_overhead(args: argparse.Namespace) -> int:
         "repeats": args.repeats,
         "torch_threads": 1,
         "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
+        "load_average_1min_at_end": os.getloadavg()[0],
         "wall_s": {m: {**summarize(w), "runs": w} for m, w in walls.items()},
         "overhead_vs_constant": {
             m: float(np.mean(w)) / base - 1.0 for m, w in walls.items() if m != "constant"
