@@ -80,6 +80,8 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
         "wall_s": time.perf_counter() - t0,
         "curve": _curve(res.history),
         "jumps": sum(r["event"] == "jump" for r in res.history),
+        "neumann_skips": res.history[-1]["neumann_skips"] if res.history else 0,
+        "outer_steps": res.history[-1].get("grad_steps", 0) if res.history else 0,
     }
 
 

@@ -289,6 +289,7 @@ class Trainer:
             },
             "weights": self.weights_dict(),
             "hypergrad_norm": hyper_norm,
+            "grad_steps": self.log.grad_steps,
             "neumann_skips": self.log.neumann_skips,
             "event": event,
             "jumps": self.log.jumps,
