@@ -14,8 +14,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_text
@@ -159,30 +157,10 @@ def write_report(data: dict[str, Any], out: Path) -> None:
 
 
 def _plot(data: dict[str, Any], path: Path) -> None:
-    import matplotlib
+    from morse.plotting.curves import plot_success_curves
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for label in [*LABELS, GRID_LABEL]:
-        runs = [r for r in data["runs"] if r["method"] == label and "curve" in r]
-        if not runs:
-            continue
-        n = min(len(r["curve"]) for r in runs)
-        steps = np.array([c[0] for c in runs[0]["curve"][:n]])
-        ys = np.array([[np.nan if c[2] is None else c[2] for c in r["curve"][:n]] for r in runs])
-        m, s = np.nanmean(ys, 0), np.nanstd(ys, 0)
-        ax.plot(steps, m, label=f"{label} (n={len(runs)})")
-        ax.fill_between(steps, m - s, m + s, alpha=0.15)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("success rate (recent episodes)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=8)
-    ax.set_title("cartpole-mo: mean +- std over seeds")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    groups = [(label, [r for r in data["runs"] if r["method"] == label]) for label in [*LABELS, GRID_LABEL]]
+    plot_success_curves(groups, path, "cartpole-mo: mean +- std over seeds")
 
 
 def report_only(out: str | Path) -> None:

@@ -39,9 +39,19 @@ class RunSpec:
 
 
 def _curve(history: list[dict[str, Any]]) -> list[list[Any]]:
-    """Per epoch: ``[env_steps, success_rate, P, [weights...], event]``."""
+    """Per epoch: ``[env_steps, success_rate, P, [weights...], event]``, rounded to 4 decimals (file size)."""
+
+    def rnd(x: float | None) -> float | None:
+        return None if x is None else round(float(x), 4)
+
     return [
-        [r["env_steps"], r["success_rate"], r["perf"], list(r["weights"].values()), r["event"]]
+        [
+            r["env_steps"],
+            rnd(r["success_rate"]),
+            rnd(r["perf"]),
+            [rnd(v) for v in r["weights"].values()],
+            r["event"],
+        ]
         for r in history
     ]
 
@@ -133,7 +143,7 @@ def run_experiment(
             "runs": runs,
             "summary": summarize_fn(ok),
         }
-        atomic_write_json(results_path, out)
+        atomic_write_json(results_path, out, indent=None)  # per-epoch curves of every run: keep it compact
         return out
 
     runs = [r for r in data["runs"] if "error" not in r]

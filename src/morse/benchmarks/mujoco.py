@@ -221,34 +221,16 @@ def write_report(data: dict[str, Any], out: Path) -> None:
 
 
 def _plot_curves(data: dict[str, Any], out: Path) -> None:
-    import matplotlib
+    from morse.plotting.curves import plot_success_curves
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cells = sorted({(r["env"], r["level"]) for r in data["runs"] if "curve" in r})
-    for env, level in cells:
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for label in LABELS:
-            runs = [r for r in data["runs"] if (r["env"], r["level"], r["method"]) == (env, level, label)]
-            if not runs:
-                continue
-            n = min(len(r["curve"]) for r in runs)
-            steps = np.array([c[0] for c in runs[0]["curve"][:n]])
-            ys = np.array([[np.nan if c[2] is None else c[2] for c in r["curve"][:n]] for r in runs])
-            m, s = np.nanmean(ys, 0), np.nanstd(ys, 0)
-            ax.plot(steps, m, label=f"{label} (n={len(runs)})")
-            ax.fill_between(steps, m - s, m + s, alpha=0.15)
-        ax.set(
-            xlabel="environment steps",
-            ylabel="success rate (recent episodes)",
-            ylim=(-0.02, 1.02),
-            title=f"{env} {level}: mean +- std over seeds",
+    for env, level in sorted({(r["env"], r["level"]) for r in data["runs"] if "curve" in r}):
+        groups = [
+            (label, [r for r in data["runs"] if (r["env"], r["level"], r["method"]) == (env, level, label)])
+            for label in LABELS
+        ]
+        plot_success_curves(
+            groups, out / f"success_{env}_{level}.png", f"{env} {level}: mean +- std over seeds"
         )
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / f"success_{env}_{level}.png", dpi=110)
-        plt.close(fig)
 
 
 def _plot_weights(data: dict[str, Any], out: Path) -> None:

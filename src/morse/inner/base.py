@@ -74,3 +74,32 @@ def l2(params: dict[str, torch.Tensor]) -> torch.Tensor:
 def shaped_advantage(batch: RolloutBatch, w: torch.Tensor) -> torch.Tensor:
     """``sum_k w_k(s_t) A_k,t``, shape ``[T, N]`` (differentiable in ``w``; exact for constant weights)."""
     return (batch.advantages * w).sum(-1)
+
+
+class SurrogateObjectives:
+    """``G`` and ``J`` of the learner protocol for learners with ``self.actor`` and ``self.cfg.l2``.
+
+    Both REINFORCE and PPO expose the same pure objectives to the outer loop; only their inner updates
+    differ.
+    """
+
+    actor: Actor
+    cfg: Any
+
+    def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.actor.sample(obs)
+
+    def params(self) -> dict[str, torch.Tensor]:
+        return dict(self.actor.named_parameters())
+
+    def inner_objective(
+        self, params: dict[str, torch.Tensor], batch: RolloutBatch, w: torch.Tensor
+    ) -> torch.Tensor:
+        """``G = surrogate(sum_k w_k A_k) - (l2 / 2) ||theta||^2``."""
+        return surrogate(self.actor, params, batch, shaped_advantage(batch, w)) - 0.5 * self.cfg.l2 * l2(
+            params
+        )
+
+    def task_objective(self, params: dict[str, torch.Tensor], batch: RolloutBatch) -> torch.Tensor:
+        """``J = surrogate(A_task)``."""
+        return surrogate(self.actor, params, batch, batch.advantages[..., 0])

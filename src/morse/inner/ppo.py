@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from morse.inner.base import l2, shaped_advantage, surrogate
+from morse.inner.base import SurrogateObjectives, shaped_advantage
 from morse.inner.normalize import RunningNorm
 from morse.inner.policy import Actor, Critic, orthogonal_init
 from morse.inner.storage import RolloutBatch, gae
@@ -62,7 +62,7 @@ class PPOConfig:
     log_std_init: float = 0.0
 
 
-class PPO:
+class PPO(SurrogateObjectives):
     """The PPO learner (implements :class:`morse.inner.base.Learner`)."""
 
     def __init__(
@@ -92,9 +92,6 @@ class PPO:
         """Policy-space observations (normalised); ``update`` folds them into the running statistics."""
         return obs if self.obs_norm is None else self.obs_norm(obs, update=update)
 
-    def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.actor.sample(obs)
-
     @torch.no_grad()
     def prepare(self, batch: RolloutBatch) -> RolloutBatch:
         batch.values = self.critic(batch.obs)
@@ -103,19 +100,6 @@ class PPO:
             batch.rewards, batch.values, batch.dones, batch.last_values, self.cfg.gamma, self.cfg.gae_lambda
         )
         return batch
-
-    def params(self) -> dict[str, torch.Tensor]:
-        return dict(self.actor.named_parameters())
-
-    def inner_objective(
-        self, params: dict[str, torch.Tensor], batch: RolloutBatch, w: torch.Tensor
-    ) -> torch.Tensor:
-        return surrogate(self.actor, params, batch, shaped_advantage(batch, w)) - 0.5 * self.cfg.l2 * l2(
-            params
-        )
-
-    def task_objective(self, params: dict[str, torch.Tensor], batch: RolloutBatch) -> torch.Tensor:
-        return surrogate(self.actor, params, batch, batch.advantages[..., 0])
 
     def update(self, batch: RolloutBatch, w: torch.Tensor) -> dict[str, float]:
         cfg = self.cfg

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from morse.inner.base import l2, shaped_advantage, surrogate
+from morse.inner.base import SurrogateObjectives
 from morse.inner.policy import Actor, Critic
 from morse.inner.storage import RolloutBatch, discounted_returns
 
@@ -42,7 +42,7 @@ class ReinforceConfig:
     hidden: tuple[int, ...] = (64, 64)
 
 
-class Reinforce:
+class Reinforce(SurrogateObjectives):
     """The REINFORCE learner (implements :class:`morse.inner.base.Learner`)."""
 
     def __init__(self, obs_dim: int, action_space: gym.Space, k: int, config: ReinforceConfig) -> None:
@@ -60,9 +60,6 @@ class Reinforce:
         """REINFORCE acts on raw observations."""
         return obs
 
-    def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.actor.sample(obs)
-
     @torch.no_grad()
     def prepare(self, batch: RolloutBatch) -> RolloutBatch:
         batch.values = self.critic(batch.obs)
@@ -70,19 +67,6 @@ class Reinforce:
         batch.returns = discounted_returns(batch.rewards, batch.dones, batch.last_values, self.cfg.gamma)
         batch.advantages = batch.returns - batch.values
         return batch
-
-    def params(self) -> dict[str, torch.Tensor]:
-        return dict(self.actor.named_parameters())
-
-    def inner_objective(
-        self, params: dict[str, torch.Tensor], batch: RolloutBatch, w: torch.Tensor
-    ) -> torch.Tensor:
-        return surrogate(self.actor, params, batch, shaped_advantage(batch, w)) - 0.5 * self.cfg.l2 * l2(
-            params
-        )
-
-    def task_objective(self, params: dict[str, torch.Tensor], batch: RolloutBatch) -> torch.Tensor:
-        return surrogate(self.actor, params, batch, batch.advantages[..., 0])
 
     def update(self, batch: RolloutBatch, w: torch.Tensor) -> dict[str, float]:
         w = w.detach()
