@@ -87,3 +87,28 @@ def test_user_task_file_with_a_broken_term(tmp_path, capsys):
     assert main(["train", f"{f}:build", "--steps", "200", "--out", str(tmp_path / "r"), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "term 'speed': info key 'x_velocity' missing at env 0, step 0" in err
+
+
+def test_tensorboard_events_are_written(tmp_path):
+    out = tmp_path / "tb-run"
+    assert (
+        main(
+            [
+                "train",
+                "cartpole-mo",
+                "--method",
+                "gradient",
+                "--steps",
+                "2000",
+                "--out",
+                str(out),
+                "--no-progress",
+                "--set",
+                "tensorboard=true",
+                "eval_episodes=10",
+            ]
+        )
+        == 0
+    )
+    events = list((out / "tb").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
