@@ -132,3 +132,11 @@ def test_hypergradient_through_weights_tensor_equals_direct(bandit):
     assert all(float(g.abs().sum()) > 0 for g in direct)  # both c and delta_psi get a signal
     for a, b in zip(direct, chained, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_explorer_does_not_perturb_the_training_stream(bandit):
+    """Same seed and no jump: gradient and morse see the same episodes (the explorer draws no torch RNG)."""
+    kw = dict(total_steps=640, seed=2, explore_every=1000)
+    a = train(bandit, method="gradient", **kw)
+    b = train(bandit, method="morse", **kw)
+    assert [r["success_rate"] for r in a.history] == [r["success_rate"] for r in b.history]

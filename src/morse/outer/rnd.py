@@ -14,8 +14,11 @@ from torch import nn
 
 
 def _mlp(in_dim: int, hidden: int, out_dim: int, generator: torch.Generator) -> nn.Sequential:
-    net = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
-    net.append(nn.Linear(hidden, out_dim))
+    # nn.Linear's constructor draws from the global RNG; fork it so that building an explorer leaves the
+    # trainer's random stream (actions, resets) untouched: same seed, same trajectory until the first jump.
+    with torch.random.fork_rng(devices=[]):
+        net = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        net.append(nn.Linear(hidden, out_dim))
     with torch.no_grad():
         for layer in net:
             if isinstance(layer, nn.Linear):
