@@ -92,6 +92,7 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
         "jumps": sum(r["event"] == "jump" for r in res.history),
         "neumann_skips": res.history[-1]["neumann_skips"] if res.history else 0,
         "outer_steps": res.history[-1].get("grad_steps", 0) if res.history else 0,
+        "returned_to_best": bool(read_json(out / "summary.json").get("returned_to_best", False)),
     }
 
 
