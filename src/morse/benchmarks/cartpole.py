@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment
+from morse.envs.cartpole_mo import cartpole_mo_task
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_text
 from morse.utils.stats import summarize
@@ -41,18 +42,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _config(method: str, seed: int, steps: int, init: dict[str, float] | None = None) -> TrainConfig:
-    return TrainConfig(
-        task="cartpole-mo",
-        method=method,
-        seed=seed,
-        total_steps=steps,
-        init_weights=init,
-        n_envs=10,
-        n_steps=100,
-        grad_every=1,
-        explore_every=25,
-        checkpoint_every=25,
-    )
+    """The task's own defaults (10 envs x 100 steps, grad_every 1, explore_every 25) at ``steps``."""
+    base = {
+        **TrainConfig.task_defaults(cartpole_mo_task().defaults),
+        "total_steps": steps,
+        "checkpoint_every": 25,
+    }
+    return TrainConfig(task="cartpole-mo", method=method, seed=seed, init_weights=init, **base)
 
 
 def _grid_key(point: tuple[float, ...]) -> str:

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     for env in args.env:
         for level in args.level:
             task = make_task(env, level=level)
-            base = {k: v for k, v in task.defaults.items() if k in TrainConfig.__dataclass_fields__}
+            base = TrainConfig.task_defaults(task.defaults)
             learner = dict(task.defaults.get("ppo_config", {}))
             for label in args.methods:
                 for seed in range(args.seeds):
@@ -105,7 +105,7 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
 
     torch.set_num_threads(1)
     task = mujoco_task(env, "easy", TABLE_THRESHOLDS[env])
-    base = {k: v for k, v in task.defaults.items() if k in TrainConfig.__dataclass_fields__}
+    base = TrainConfig.task_defaults(task.defaults)
     cfg = TrainConfig(
         **{
             **base,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import tempfile
 import time
@@ -228,10 +227,7 @@ def train(
     """
     task_kwargs = config.pop("task_kwargs", {})
     task_obj = task if isinstance(task, Task) else make_task(task, **task_kwargs)
-    defaults = {
-        k: v for k, v in task_obj.defaults.items() if k in {f.name for f in dataclasses.fields(TrainConfig)}
-    }
-    kw = {**defaults, **config}
+    kw = {**TrainConfig.task_defaults(task_obj.defaults), **config}
     if algo is not None:
         kw["algo"] = algo
     if total_steps is not None:

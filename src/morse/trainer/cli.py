@@ -61,12 +61,12 @@ def run(args: argparse.Namespace) -> int:
         task_kwargs = {"level": args.level} if args.level else {}
         task = make_task(args.spec, **task_kwargs)
         extra = _parse_set(args.set)
-        unknown = sorted(set(extra) - set(TrainConfig.__dataclass_fields__))
+        unknown = sorted(set(extra) - TrainConfig.field_names())
         if unknown:
             raise ValueError(
-                f"--set: unknown config keys {unknown}; valid: {sorted(TrainConfig.__dataclass_fields__)}"
+                f"--set: unknown config keys {unknown}; valid: {sorted(TrainConfig.field_names())}"
             )
-        kw: dict[str, Any] = {k: v for k, v in task.defaults.items() if k in TrainConfig.__dataclass_fields__}
+        kw: dict[str, Any] = TrainConfig.task_defaults(task.defaults)
         kw.update(extra)
         if args.algo:
             kw["algo"] = args.algo

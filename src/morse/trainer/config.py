@@ -172,8 +172,18 @@ class TrainConfig:
         return asdict(self)
 
     @classmethod
+    def field_names(cls) -> set[str]:
+        return {f.name for f in fields(cls)}
+
+    @classmethod
+    def task_defaults(cls, defaults: dict[str, Any]) -> dict[str, Any]:
+        """The TrainConfig fields among a task's ``defaults`` (the rest serve the runner or learner)."""
+        names = cls.field_names()
+        return {k: v for k, v in defaults.items() if k in names}
+
+    @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in fields(cls)}
+        known = cls.field_names()
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown config keys {unknown}; valid keys: {sorted(known)}")
