@@ -2,16 +2,20 @@
 
 Each run has its own run directory (checkpointed, so an interrupted run resumes from its last checkpoint)
 and a key; ``results.json`` is rewritten atomically after every finished run, and runs whose key is already
-in it are skipped. A crashing run is recorded as an error and never takes finished results with it.
+in it (with the same config ``overrides``) are skipped. A crashing run is recorded as an error and never
+takes finished results with it. Every write re-reads the file under a lock and merges by key, so two
+experiment processes may append to one results file at the same time without losing each other's rows.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import multiprocessing as mp
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,7 +33,9 @@ class RunSpec:
         key: Unique id in ``results.json`` (e.g. ``"MORSE/s3"``).
         label: Method name as written in the results files.
         config: The training configuration.
-        meta: Extra fields copied into the result row (env, level, ...).
+        meta: Extra fields copied into the result row (env, level, ...). ``meta["overrides"]`` (config
+            fields set on top of the task's defaults) is part of the run's identity: a finished row with
+            other overrides is run again and replaced.
     """
 
     key: str
@@ -104,6 +110,22 @@ def load_results(path: Path) -> dict[str, Any]:
     return read_json(path) if path.is_file() else {"runs": []}
 
 
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive advisory lock on ``path``'s sidecar ``.lock`` file (one writer at a time)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _same_run(row: dict[str, Any], spec: RunSpec) -> bool:
+    return "error" not in row and (row.get("overrides") or {}) == (spec.meta.get("overrides") or {})
+
+
 def run_experiment(
     specs: Iterable[RunSpec],
     results_path: str | Path,
@@ -127,36 +149,39 @@ def run_experiment(
         log: Progress messages.
     """
     results_path = Path(results_path)
-    data = load_results(results_path)
-    done = {r["key"] for r in data["runs"] if "error" not in r}
-    todo = [s for s in specs if s.key not in done]
+    specs = list(specs)
+    rows = {r["key"]: r for r in load_results(results_path)["runs"]}
+    todo = [s for s in specs if not (s.key in rows and _same_run(rows[s.key], s))]
     summarize_fn = summarize_fn or summarize_by(["method"])
-    log(f"{len(done)} runs already finished, {len(todo)} to go -> {results_path}")
+    log(f"{len(specs) - len(todo)} runs already finished, {len(todo)} to go -> {results_path}")
 
     commit = git_commit()  # the code this invocation runs, taken once at launch (each run row has its own)
 
-    def write(runs: list[dict[str, Any]]) -> dict[str, Any]:
-        ok = [r for r in runs if "error" not in r]
-        out = {
-            "command": command,
-            "commit": commit,
-            **(extra or {}),
-            "runs": runs,
-            "summary": summarize_fn(ok),
-        }
-        atomic_write_json(results_path, out, indent=None)  # per-epoch curves of every run: keep it compact
+    def write(new_row: dict[str, Any] | None) -> dict[str, Any]:
+        """Merge ``new_row`` into the file as it is now (other writers' rows kept) and rewrite it."""
+        with _locked(results_path):
+            runs = list(load_results(results_path)["runs"])  # error rows stay until their run succeeds
+            if new_row is not None:
+                new_row = {**new_row, "command": command}
+                runs = [r for r in runs if r["key"] != new_row["key"]] + [new_row]
+            out = {
+                "command": command,
+                "commit": commit,
+                **(extra or {}),
+                "runs": runs,
+                "summary": summarize_fn([r for r in runs if "error" not in r]),
+            }
+            atomic_write_json(results_path, out, indent=None)  # per-epoch curves of every run: compact
         return out
 
-    runs = [r for r in data["runs"] if "error" not in r]
-    out = write(runs)
+    out = write(None)
     if not todo:
         return out
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     args = [(s, str(run_root), commit) for s in todo]
     with ctx.Pool(max(1, workers), maxtasksperchild=1) as pool:
         for i, row in enumerate(pool.imap_unordered(_star, args), 1):
-            runs = [r for r in runs if r["key"] != row["key"]] + [row]
-            out = write(runs)
+            out = write(row)
             status = row.get("error") or f"success {row['success_rate']:.2f} ({row['wall_s']:.0f} s)"
             log(f"[{i}/{len(args)}] {row['key']}: {status}")
     return out

@@ -8,6 +8,7 @@ skipped) and are appended to ``results/mujoco/results.json`` with every env and 
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
@@ -44,6 +45,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs-dir", default="runs/experiments/mujoco")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="TrainConfig fields on top of the task's defaults for every run (recorded in each row as "
+        "'overrides'; a finished run with other overrides is run again), e.g. explore_every=10",
+    )
+    p.add_argument(
         "--calibrate",
         action="store_true",
         help="train the Oracle per env and check/recalibrate the success thresholds (App. A.2)",
@@ -56,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.calibrate:
         return calibrate(args)
+    overrides = TrainConfig.parse_overrides(args.set)
     specs = []
     for env in args.env:
         for level in args.level:
@@ -74,11 +84,11 @@ def run(args: argparse.Namespace) -> int:
                             "total_steps": args.steps,
                             "learner": learner,
                             "checkpoint_every": 5,
+                            **overrides,
                         }
                     )
-                    specs.append(
-                        RunSpec(f"{env}/{level}/{label}/s{seed}", label, cfg, {"env": env, "level": level})
-                    )
+                    meta = {"env": env, "level": level, "overrides": overrides}
+                    specs.append(RunSpec(f"{env}/{level}/{label}/s{seed}", label, cfg, meta))
     out = Path(args.out)
     command = "morse experiment mujoco " + shlex.join(sys.argv[3:])
     data = run_experiment(
@@ -199,18 +209,30 @@ def calibrate(args: argparse.Namespace) -> int:
 
 
 def write_report(data: dict[str, Any], out: Path) -> None:
+    """``table.md`` (one row per env/level/method, with the commits and config overrides of its runs) and
+    the figures."""
+    runs = [r for r in data["runs"] if "error" not in r]
+    commands = sorted({r.get("command", data["command"]) for r in runs}) or [data["command"]]
     lines = [
         "# MuJoCo (PPO inner loop, 100-step episodes)",
         "",
-        f"Command: `{data['command']}`, commit `{data['commit']}`.",
+        "Commands (each row below lists the commits of its runs):",
         "",
-        "| env | level | method | success (mean) | 95 % CI | std | n |",
-        "|---|---|---|---|---|---|---|",
+        *(f"- `{c}`" for c in commands),
+        "",
+        "| env | level | method | success (mean) | 95 % CI | std | n | overrides | commits |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in data["summary"]:
+        group = [
+            x for x in runs if (x["env"], x["level"], x["method"]) == (r["env"], r["level"], r["method"])
+        ]
+        over = sorted({json.dumps(x.get("overrides") or {}, sort_keys=True) for x in group})
+        over_s = "; ".join(o.strip("{}").replace('"', "") or "-" for o in over)
+        commits = ", ".join(sorted({str(x.get("commit", "?"))[:7] for x in group}))
         lines.append(
             f"| {r['env']} | {r['level']} | {r['method']} | {r['mean']:.3f} | "
-            f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] | {r['std']:.3f} | {r['n']} |"
+            f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] | {r['std']:.3f} | {r['n']} | {over_s} | {commits} |"
         )
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
     try:

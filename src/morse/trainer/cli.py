@@ -3,25 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
 from morse.trainer.config import ALGOS, METHODS, TrainConfig
 from morse.trainer.run_dir import RunDir
-
-
-def _parse_set(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set expects key=value, got {item!r}")
-        key, raw = item.split("=", 1)
-        try:
-            out[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key] = raw
-    return out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,12 +46,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("give a task SPEC (e.g. cartpole-mo) or --resume DIR")
         task_kwargs = {"level": args.level} if args.level else {}
         task = make_task(args.spec, **task_kwargs)
-        extra = _parse_set(args.set)
-        unknown = sorted(set(extra) - TrainConfig.field_names())
-        if unknown:
-            raise ValueError(
-                f"--set: unknown config keys {unknown}; valid: {sorted(TrainConfig.field_names())}"
-            )
+        extra = TrainConfig.parse_overrides(args.set)
         kw: dict[str, Any] = TrainConfig.task_defaults(task.defaults)
         kw.update(extra)
         if args.algo:

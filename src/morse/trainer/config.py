@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -174,6 +175,27 @@ class TrainConfig:
     @classmethod
     def field_names(cls) -> set[str]:
         return {f.name for f in fields(cls)}
+
+    @classmethod
+    def parse_overrides(cls, items: list[str]) -> dict[str, Any]:
+        """``["key=value", ...]`` (values JSON where they parse, else strings) -> ``{key: value}``.
+
+        Raises:
+            ValueError: An item without ``=``, or a key that is not a TrainConfig field (names it).
+        """
+        out: dict[str, Any] = {}
+        for item in items:
+            if "=" not in item:
+                raise ValueError(f"--set expects key=value, got {item!r}")
+            key, raw = item.split("=", 1)
+            try:
+                out[key] = json.loads(raw)
+            except json.JSONDecodeError:
+                out[key] = raw
+        unknown = sorted(set(out) - cls.field_names())
+        if unknown:
+            raise ValueError(f"--set: unknown config keys {unknown}; valid: {sorted(cls.field_names())}")
+        return out
 
     @classmethod
     def task_defaults(cls, defaults: dict[str, Any]) -> dict[str, Any]:

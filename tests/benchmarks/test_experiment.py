@@ -1,0 +1,71 @@
+"""The resumable experiment runner: skip finished runs, rerun on changed overrides, merge concurrent writers."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from morse.benchmarks.experiment import RunSpec, run_experiment
+from morse.trainer.config import TrainConfig
+
+
+def _spec(key: str, seed: int, overrides: dict | None = None) -> RunSpec:
+    cfg = TrainConfig(
+        task="cartpole-mo",
+        method="constant",
+        seed=seed,
+        n_envs=2,
+        n_steps=10,
+        total_steps=40,
+        eval_episodes=2,
+        **(overrides or {}),
+    )
+    return RunSpec(key, "Constant", cfg, {"overrides": overrides or {}})
+
+
+def test_skips_finished_and_reruns_changed_overrides(tmp_path):
+    res = tmp_path / "results.json"
+    run_experiment([_spec("a", 0)], res, tmp_path / "runs", "cmd1", workers=1, log=lambda m: None)
+    first = json.loads(res.read_text())["runs"][0]
+    assert first["command"] == "cmd1" and first["overrides"] == {}
+
+    msgs: list[str] = []
+    run_experiment([_spec("a", 0)], res, tmp_path / "runs", "cmd2", workers=1, log=msgs.append)
+    assert "0 to go" in msgs[0]
+    assert json.loads(res.read_text())["runs"][0]["command"] == "cmd1"  # not rerun
+
+    over = {"explore_every": 3}
+    msgs.clear()
+    run_experiment([_spec("a", 0, over)], res, tmp_path / "runs2", "cmd3", workers=1, log=msgs.append)
+    assert "1 to go" in msgs[0]
+    rows = json.loads(res.read_text())["runs"]
+    assert len(rows) == 1 and rows[0]["overrides"] == over and rows[0]["command"] == "cmd3"
+
+
+def test_rows_written_by_another_process_are_kept(tmp_path):
+    res = tmp_path / "results.json"
+    foreign = {"key": "other", "method": "X", "seed": 9, "success_rate": 0.5}
+
+    def log(msg: str) -> None:
+        # Another experiment process appends its row to the same file while this one is running.
+        if msg.startswith("[1/"):
+            data = json.loads(res.read_text())
+            data["runs"].append(foreign)
+            res.write_text(json.dumps(data))
+
+    out = run_experiment([_spec("a", 0), _spec("b", 1)], res, tmp_path / "runs", "c", workers=1, log=log)
+    keys = sorted(r["key"] for r in out["runs"])
+    assert keys == ["a", "b", "other"]
+    assert sorted(r["key"] for r in json.loads(res.read_text())["runs"]) == ["a", "b", "other"]
+
+
+def test_unknown_override_names_the_key():
+    with pytest.raises(ValueError, match="explore_evry"):
+        TrainConfig.parse_overrides(["explore_evry=10"])
+    with pytest.raises(ValueError, match="key=value"):
+        TrainConfig.parse_overrides(["explore_every"])
+    assert TrainConfig.parse_overrides(["explore_every=10", "task=hopper"]) == {
+        "explore_every": 10,
+        "task": "hopper",
+    }
