@@ -1,4 +1,4 @@
-"""The resumable experiment runner: skip finished runs, rerun on changed overrides, merge concurrent writers."""
+"""The resumable experiment runner: skips finished runs, reruns on changed overrides, merges writers."""
 
 from __future__ import annotations
 
@@ -37,10 +37,23 @@ def test_skips_finished_and_reruns_changed_overrides(tmp_path):
 
     over = {"explore_every": 3}
     msgs.clear()
-    run_experiment([_spec("a", 0, over)], res, tmp_path / "runs2", "cmd3", workers=1, log=msgs.append)
+    run_experiment([_spec("a", 0, over)], res, tmp_path / "runs", "cmd3", workers=1, log=msgs.append)
     assert "1 to go" in msgs[0]
     rows = json.loads(res.read_text())["runs"]
     assert len(rows) == 1 and rows[0]["overrides"] == over and rows[0]["command"] == "cmd3"
+    # The old run directory (other config, finished checkpoint) was set aside, not resumed.
+    assert (tmp_path / "runs" / "a.stale-0" / "checkpoint.pt").is_file()
+    assert json.loads((tmp_path / "runs" / "a" / "config.json").read_text())["explore_every"] == 3
+
+
+def test_resume_under_another_config_is_refused(tmp_path):
+    from morse.trainer.api import run_training
+
+    cfg = _spec("a", 0).config
+    run_training(cfg, tmp_path / "run", progress=False)
+    other = TrainConfig(**{**cfg.to_dict(), "explore_every": 7})
+    with pytest.raises(ValueError, match=r"explore_every: 25 -> 7"):
+        run_training(other, tmp_path / "run", resume=True, progress=False)
 
 
 def test_rows_written_by_another_process_are_kept(tmp_path):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import multiprocessing as mp
 import sys
 import time
@@ -72,6 +73,9 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         resume = (out / "checkpoint.pt").is_file()
+        if resume and not _config_matches(out, spec.config):
+            _set_aside(out)  # started under other settings: keep it, but start this run afresh
+            resume = False
         res = run_training(spec.config, out, resume=resume, progress=False)
     except Exception as exc:  # recorded, never fatal to the experiment
         return {
@@ -100,6 +104,20 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
         "outer_steps": res.history[-1].get("grad_steps", 0) if res.history else 0,
         "returned_to_best": bool(read_json(out / "summary.json").get("returned_to_best", False)),
     }
+
+
+def _config_matches(out: Path, config: TrainConfig) -> bool:
+    saved = {k: v for k, v in read_json(out / "config.json").items() if k != "commit"}
+    return saved == json.loads(json.dumps(config.to_dict()))
+
+
+def _set_aside(out: Path) -> Path:
+    """Rename a stale run directory to ``<name>.stale-<n>`` (never deleted) and return the new path."""
+    n = 0
+    while (dest := out.with_name(f"{out.name}.stale-{n}")).exists():
+        n += 1
+    out.rename(dest)
+    return dest
 
 
 def _star(args: tuple[RunSpec, str, str]) -> dict[str, Any]:

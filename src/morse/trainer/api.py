@@ -66,6 +66,18 @@ def _tb_log(writer: Any, row: dict[str, Any]) -> None:
             writer.add_scalar(f"terms/{n}", v, step)
 
 
+def _check_same_config(run: RunDir, config: TrainConfig) -> None:
+    """Resuming under another configuration would mix two runs: refuse, naming the fields that differ."""
+    if not run.config_file.is_file():
+        return
+    saved = {k: v for k, v in run.read_config().items() if k != "commit"}
+    now = json.loads(json.dumps(config.to_dict()))  # tuples -> lists, as in the saved file
+    diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+    if diff:
+        details = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in diff)
+        raise ValueError(f"cannot resume {run.path}: it was started with another config ({details})")
+
+
 def run_training(
     config: TrainConfig,
     out: str | Path | None = None,
@@ -91,6 +103,7 @@ def run_training(
     trainer = Trainer(config, task)
     history: list[dict[str, Any]] = []
     if resume:
+        _check_same_config(run, config)
         state = run.load_checkpoint()
         if state is not None:
             trainer.load_state_dict(state)
