@@ -25,6 +25,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ),
     ("experiment", "mujoco", "morse.benchmarks.mujoco", "MuJoCo comparison and ablations (paper Sec. 5.2)"),
     (
+        "experiment",
+        "sweep",
+        "morse.benchmarks.sweep",
+        "Optuna TPE over constant weights, one PPO run per trial",
+    ),
+    (
         "bench",
         "synthetic",
         "morse.benchmarks.synthetic",

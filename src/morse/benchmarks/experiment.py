@@ -45,7 +45,7 @@ class RunSpec:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
-def _curve(history: list[dict[str, Any]]) -> list[list[Any]]:
+def curve_rows(history: list[dict[str, Any]]) -> list[list[Any]]:
     """Per epoch: ``[env_steps, success_rate, P, [weights...], event]``, rounded to 4 decimals (file size)."""
 
     def rnd(x: float | None) -> float | None:
@@ -73,8 +73,8 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         resume = (out / "checkpoint.pt").is_file()
-        if resume and not _config_matches(out, spec.config):
-            _set_aside(out)  # started under other settings: keep it, but start this run afresh
+        if resume and not config_matches(out, spec.config):
+            set_aside(out)  # started under other settings: keep it, but start this run afresh
             resume = False
         res = run_training(spec.config, out, resume=resume, progress=False)
     except Exception as exc:  # recorded, never fatal to the experiment
@@ -98,7 +98,7 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
         "initial_weights": res.initial_weights,
         "best_weights": res.best_weights,
         "wall_s": time.perf_counter() - t0,
-        "curve": _curve(res.history),
+        "curve": curve_rows(res.history),
         "jumps": sum(r["event"] == "jump" for r in res.history),
         "neumann_skips": res.history[-1]["neumann_skips"] if res.history else 0,
         "outer_steps": res.history[-1].get("grad_steps", 0) if res.history else 0,
@@ -106,12 +106,12 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
     }
 
 
-def _config_matches(out: Path, config: TrainConfig) -> bool:
+def config_matches(out: Path, config: TrainConfig) -> bool:
     saved = {k: v for k, v in read_json(out / "config.json").items() if k != "commit"}
     return saved == json.loads(json.dumps(config.to_dict()))
 
 
-def _set_aside(out: Path) -> Path:
+def set_aside(out: Path) -> Path:
     """Rename a stale run directory to ``<name>.stale-<n>`` (never deleted) and return the new path."""
     n = 0
     while (dest := out.with_name(f"{out.name}.stale-{n}")).exists():
@@ -129,7 +129,7 @@ def load_results(path: Path) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
+def locked(path: Path) -> Iterator[None]:
     """An exclusive advisory lock on ``path``'s sidecar ``.lock`` file (one writer at a time)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.with_name(path.name + ".lock"), "w") as fh:
@@ -177,7 +177,7 @@ def run_experiment(
 
     def write(new_row: dict[str, Any] | None) -> dict[str, Any]:
         """Merge ``new_row`` into the file as it is now (other writers' rows kept) and rewrite it."""
-        with _locked(results_path):
+        with locked(results_path):
             runs = list(load_results(results_path)["runs"])  # error rows stay until their run succeeds
             if new_row is not None:
                 new_row = {**new_row, "command": command}

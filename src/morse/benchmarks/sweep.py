@@ -1,0 +1,275 @@
+"""``morse experiment sweep``: the practitioner's alternative to MORSE, an Optuna TPE sweep over weights.
+
+Each trial trains one PPO policy from scratch under *constant* weights suggested by Optuna's TPE sampler
+(bounds of the task's level, one float per reward component) and scores it by the task's success rate on
+fresh episodes. Trials of one sweep run one after another (TPE learns from the finished ones); sweeps of
+different seeds run two at a time. Each sweep keeps its finished trials in a state file and every trial
+checkpoints, so an interrupted sweep resumes: finished trials are replayed through ``study.ask/tell``
+(the sampler's RNG advances exactly as it did, and the replayed suggestions are checked against the
+stored ones) and the interrupted trial resumes from its checkpoint.
+
+For the comparison with MORSE at equal env steps we record, per sweep, the cumulative env steps after each
+trial and the first cumulative step at which a trial's training success rate (per epoch) reached 80 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from morse.benchmarks.experiment import config_matches, curve_rows, load_results, locked, set_aside
+from morse.trainer.config import TrainConfig
+from morse.utils.io import atomic_write_json, atomic_write_text, git_commit, read_json
+from morse.utils.stats import summarize
+
+LABEL = "Optuna TPE (constant weights)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--env", default="hopper", choices=["halfcheetah", "hopper", "walker2d"])
+    p.add_argument("--level", default="hard", choices=["easy", "hard"])
+    p.add_argument("--seeds", type=int, default=3, help="independent sweeps (sampler and PPO seed)")
+    p.add_argument("--trials", type=int, default=4, help="trials per sweep")
+    p.add_argument("--trial-steps", type=int, default=500_000, help="env steps of each trial's PPO run")
+    p.add_argument("--startup-trials", type=int, default=2, help="random trials before TPE takes over")
+    p.add_argument("--target", type=float, default=0.8, help="success rate whose first crossing we report")
+    p.add_argument("--out", default="results/mujoco_optuna")
+    p.add_argument("--runs-dir", default="runs/experiments/optuna")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig overrides")
+    p.add_argument(
+        "--compare",
+        default="results/mujoco/results.json",
+        help="experiment results whose runs (same env and level) the report sets beside the sweep",
+    )
+
+
+def _trial_config(args: dict[str, Any], seed: int, weights: dict[str, float]) -> TrainConfig:
+    from morse.tasks.registry import make_task
+
+    task = make_task(args["env"], level=args["level"])
+    return TrainConfig(
+        **{
+            **TrainConfig.task_defaults(task.defaults),
+            "task": args["env"],
+            "task_kwargs": {"level": args["level"]},
+            "method": "constant",
+            "seed": seed,
+            "total_steps": args["trial_steps"],
+            "init_weights": weights,
+            "learner": dict(task.defaults.get("ppo_config", {})),
+            "checkpoint_every": 5,
+            **args["overrides"],
+        }
+    )
+
+
+def first_crossing(curves: list[list[list[Any]]], target: float) -> int | None:
+    """Cumulative env steps at which the first trial's per-epoch training success reached ``target``.
+
+    Args:
+        curves: Per trial, in order, the experiment curve rows ``[env_steps, success, ...]``.
+        target: Success-rate threshold in ``[0, 1]``.
+    """
+    offset = 0
+    for curve in curves:
+        for row in curve:
+            if row[1] is not None and row[1] >= target:
+                return offset + int(row[0])
+        offset += int(curve[-1][0]) if curve else 0
+    return None
+
+
+def run_sweep(args: dict[str, Any], seed: int) -> dict[str, Any]:
+    """One resumable sweep; returns its row ``{seed, trials: [...], best_success, ...}``."""
+    import optuna
+    import torch
+
+    from morse.tasks.registry import make_task
+    from morse.trainer.api import run_training
+
+    torch.set_num_threads(1)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    task = make_task(args["env"], level=args["level"])
+    lo, hi = task.bounds
+    dists = {n: optuna.distributions.FloatDistribution(float(lo), float(hi)) for n in task.weight_names}
+    root = Path(args["runs_dir"]) / f"{args['env']}_{args['level']}_s{seed}"
+    state_path = root / "sweep_state.json"
+    done: list[dict[str, Any]] = read_json(state_path)["trials"] if state_path.is_file() else []
+    sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=args["startup_trials"])
+    study = optuna.create_study(direction="maximize", sampler=sampler)
+    for i, t in enumerate(done):  # replay: the sampler's RNG advances as it did the first time
+        trial = study.ask(dists)
+        if not np.allclose([trial.params[n] for n in task.weight_names], list(t["weights"].values())):
+            raise ValueError(f"{state_path}: trial {i} does not replay (weights {t['weights']}); delete it")
+        study.tell(trial, t["success_rate"])
+    while len(done) < args["trials"]:
+        trial = study.ask(dists)
+        weights = {n: float(trial.params[n]) for n in task.weight_names}
+        cfg = _trial_config(args, seed, weights)
+        out = root / f"trial{len(done)}"
+        resume = (out / "checkpoint.pt").is_file()
+        if resume and not config_matches(out, cfg):
+            set_aside(out)
+            resume = False
+        res = run_training(cfg, out, resume=resume, progress=False)
+        study.tell(trial, res.success_rate)
+        done.append(
+            {
+                "trial": len(done),
+                "weights": weights,
+                "success_rate": res.success_rate,
+                "env_steps": res.env_steps,
+                "curve": [row[:2] for row in curve_rows(res.history)],
+            }
+        )
+        atomic_write_json(state_path, {"trials": done}, indent=None)
+    cum = np.cumsum([t["env_steps"] for t in done]).tolist()
+    best = int(np.argmax([t["success_rate"] for t in done]))
+    return {
+        "key": f"{args['env']}/{args['level']}/s{seed}",
+        "env": args["env"],
+        "level": args["level"],
+        "seed": seed,
+        "overrides": args["overrides"],
+        "trials": done,
+        "cumulative_env_steps": cum,
+        "best_success": done[best]["success_rate"],
+        "best_weights": done[best]["weights"],
+        "best_so_far": np.maximum.accumulate([t["success_rate"] for t in done]).tolist(),
+        "steps_to_target": first_crossing([t["curve"] for t in done], args["target"]),
+    }
+
+
+def _star(a: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
+    args, seed, commit = a
+    return {**run_sweep(args, seed), "commit": commit, "command": args["command"]}
+
+
+def run(ns: argparse.Namespace) -> int:
+    import multiprocessing as mp
+
+    args = {
+        "env": ns.env,
+        "level": ns.level,
+        "trials": ns.trials,
+        "trial_steps": ns.trial_steps,
+        "startup_trials": ns.startup_trials,
+        "target": ns.target,
+        "runs_dir": ns.runs_dir,
+        "overrides": TrainConfig.parse_overrides(ns.set),
+        "command": "morse experiment sweep " + shlex.join(sys.argv[3:]),
+    }
+    if ns.trials < 1 or ns.trial_steps < 1:
+        raise ValueError(f"--trials and --trial-steps must be >= 1, got {ns.trials} and {ns.trial_steps}")
+    out = Path(ns.out)
+    path = out / "results.json"
+    keep = {"env", "level", "trials", "trial_steps", "startup_trials", "overrides"}
+    todo = []
+    for seed in range(ns.seeds):
+        key = f"{ns.env}/{ns.level}/s{seed}"
+        row = next((r for r in load_results(path)["runs"] if r["key"] == key), None)
+        if row is None or {k: row.get("settings", {}).get(k) for k in keep} != {k: args[k] for k in keep}:
+            todo.append(seed)
+    commit = git_commit()
+    print(f"{ns.seeds - len(todo)} sweeps already finished, {len(todo)} to go -> {path}")
+    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    with ctx.Pool(max(1, min(ns.workers, len(todo) or 1)), maxtasksperchild=1) as pool:
+        for row in pool.imap_unordered(_star, [(args, s, commit) for s in todo]):
+            row["settings"] = {k: args[k] for k in keep}
+            with locked(path):
+                data = load_results(path)
+                runs = [r for r in data["runs"] if r["key"] != row["key"]] + [row]
+                atomic_write_json(path, _results(runs, args), indent=None)
+            hit = row["steps_to_target"]
+            print(f"{row['key']}: best success {row['best_success']:.2f}, steps to target {hit}")
+    data = load_results(path)
+    if not data["runs"]:
+        return 0
+    atomic_write_json(path, _results(data["runs"], args), indent=None)
+    compare = Path(ns.compare)
+    write_report(read_json(path), out, load_results(compare)["runs"] if compare.is_file() else [])
+    print((out / "table.md").read_text())
+    return 0
+
+
+def _results(runs: list[dict[str, Any]], args: dict[str, Any]) -> dict[str, Any]:
+    """Top-level file: per-sweep rows plus summaries of best success after each trial and steps to target."""
+    runs = sorted(runs, key=lambda r: (r["env"], r["level"], r["seed"]))
+    summary = []
+    for env, level in sorted({(r["env"], r["level"]) for r in runs}):
+        group = [r for r in runs if (r["env"], r["level"]) == (env, level)]
+        n_tr = min(len(r["trials"]) for r in group)
+        for k in range(n_tr):
+            summary.append(
+                {
+                    "env": env,
+                    "level": level,
+                    "method": LABEL,
+                    "trials": k + 1,
+                    "env_steps": int(np.mean([r["cumulative_env_steps"][k] for r in group])),
+                    **summarize([r["best_so_far"][k] for r in group]),
+                }
+            )
+    return {"command": args["command"], "target": args["target"], "runs": runs, "summary": summary}
+
+
+def write_report(data: dict[str, Any], out: Path, others: list[dict[str, Any]] | None = None) -> None:
+    """``table.md``: best success so far after each trial (mean, CI, n) and env steps to the target, for the
+    sweeps and for the experiment runs in ``others`` (MORSE, Gradient, ... on the same env and level)."""
+    lines = [
+        "# Optuna TPE over constant weights (each trial one PPO run)",
+        "",
+        *(
+            f"- `{c}` (commit `{str(k)[:7]}`)"
+            for c, k in sorted({(r["command"], r["commit"]) for r in data["runs"]})
+        ),
+        "",
+        "| env | level | trials | env steps | best success so far (mean) | 95 % CI | n |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in data["summary"]:
+        lines.append(
+            f"| {s['env']} | {s['level']} | {s['trials']} | {s['env_steps']:,} | {s['mean']:.3f} | "
+            f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}] | {s['n']} |"
+        )
+    lines += ["", f"Env steps until a trial's training success first reached {data['target']:.0%}:", ""]
+    for r in data["runs"]:
+        hit = r["steps_to_target"]
+        total = r["cumulative_env_steps"][-1]
+        lines.append(
+            f"- {r['env']} {r['level']} seed {r['seed']}: "
+            + (f"{hit:,}" if hit is not None else f"not within {total:,}")
+        )
+    lines += _comparison(data, others or [])
+    atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
+
+
+def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]:
+    """Rows ``method | runs reaching the target | median env steps to it`` for each env/level of the sweep."""
+    target = data["target"]
+    lines = [
+        "",
+        f"Env steps to {target:.0%} training success, each way (a run that never got there counts as "
+        "not reached):",
+        "",
+        "| env | level | method | reached | env steps (each run) |",
+        "|---|---|---|---|---|",
+    ]
+    for env, level in sorted({(r["env"], r["level"]) for r in data["runs"]}):
+        groups: dict[str, list[int | None]] = {
+            LABEL: [r["steps_to_target"] for r in data["runs"] if (r["env"], r["level"]) == (env, level)]
+        }
+        for r in others:
+            if (r.get("env"), r.get("level")) == (env, level) and "curve" in r:
+                groups.setdefault(r["method"], []).append(first_crossing([r["curve"]], target))
+        for method, hits in groups.items():
+            shown = ", ".join(f"{h:,}" if h is not None else "-" for h in hits)
+            n_hit = sum(h is not None for h in hits)
+            lines.append(f"| {env} | {level} | {method} | {n_hit}/{len(hits)} | {shown} |")
+    return lines

@@ -1,0 +1,77 @@
+"""The Optuna sweep over constant weights: resumable, reproducible, and its steps-to-target bookkeeping."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("optuna")
+pytest.importorskip("mujoco")
+
+from morse.benchmarks.sweep import first_crossing, run_sweep
+
+
+def test_first_crossing_counts_steps_of_earlier_trials():
+    a = [[100, 0.1], [200, 0.5]]
+    b = [[100, 0.7], [200, 0.85]]
+    assert first_crossing([a, b], 0.8) == 400
+    assert first_crossing([b], 0.8) == 200
+    assert first_crossing([a], 0.8) is None
+    assert first_crossing([], 0.8) is None
+
+
+def _args(tmp_path, trials):
+    return {
+        "env": "hopper",
+        "level": "hard",
+        "trials": trials,
+        "trial_steps": 40,
+        "startup_trials": 1,
+        "target": 0.8,
+        "runs_dir": str(tmp_path / "runs"),
+        "overrides": {"n_envs": 2, "n_steps": 20, "eval_episodes": 2},
+        "command": "test",
+    }
+
+
+def test_sweep_resumes_to_the_same_result(tmp_path):
+    full = run_sweep(_args(tmp_path / "a", 3), seed=1)
+    assert len(full["trials"]) == 3
+    assert full["cumulative_env_steps"] == [40, 80, 120]
+    for t in full["trials"]:
+        assert set(t["weights"]) == {"task", "survival", "forward", "ctrl"}
+        assert all(-1.0 <= v <= 1.0 for v in t["weights"].values())
+    # Interrupt after two trials: the third is suggested after replaying the first two through TPE.
+    part = run_sweep(_args(tmp_path / "b", 2), seed=1)
+    resumed = run_sweep(_args(tmp_path / "b", 3), seed=1)
+    assert [t["weights"] for t in part["trials"]] == [t["weights"] for t in full["trials"][:2]]
+    assert json.dumps(resumed["trials"]) == json.dumps(full["trials"])
+
+
+def test_a_tampered_state_file_is_refused(tmp_path):
+    args = _args(tmp_path, 1)
+    run_sweep(args, seed=0)
+    state = tmp_path / "runs" / "hopper_hard_s0" / "sweep_state.json"
+    data = json.loads(state.read_text())
+    data["trials"][0]["weights"]["forward"] = 0.123
+    state.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="does not replay"):
+        run_sweep({**args, "trials": 2}, seed=0)
+
+
+def test_cli_writes_results_and_table(tmp_path):
+    from morse.cli import main
+
+    argv = ["experiment", "sweep", "--seeds", "1", "--trials", "2", "--trial-steps", "40", "--workers", "1"]
+    argv += ["--startup-trials", "1", "--out", str(tmp_path / "out"), "--runs-dir", str(tmp_path / "runs")]
+    argv += ["--compare", str(tmp_path / "none.json"), "--set", "n_envs=2", "n_steps=20", "eval_episodes=2"]
+    assert main(argv) == 0
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert [s["trials"] for s in data["summary"]] == [1, 2]
+    assert {"mean", "std", "ci95", "n", "env_steps"} <= set(data["summary"][0])
+    assert data["runs"][0]["settings"]["overrides"] == {"n_envs": 2, "n_steps": 20, "eval_episodes": 2}
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert "Optuna TPE" in table and "| hopper | hard | 2 | 80 |" in table
+    # A second call finds the sweep finished and runs nothing.
+    assert main(argv) == 0
