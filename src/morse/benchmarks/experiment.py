@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import json
 import multiprocessing as mp
 import sys
 import time
@@ -107,8 +106,7 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
 
 
 def config_matches(out: Path, config: TrainConfig) -> bool:
-    saved = {k: v for k, v in read_json(out / "config.json").items() if k != "commit"}
-    return saved == json.loads(json.dumps(config.to_dict()))
+    return TrainConfig.identity(read_json(out / "config.json")) == TrainConfig.identity(config.to_dict())
 
 
 def set_aside(out: Path) -> Path:

@@ -207,12 +207,12 @@ def add_throughput_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/throughput.json")
 
 
-def _time_morse(method: str, epochs: int) -> dict[str, float]:
+def _time_morse(method: str, epochs: int, env_workers: int = 0) -> dict[str, float]:
     from morse.envs.mujoco_tasks import mujoco_task
     from morse.trainer.trainer import Trainer
 
     task = mujoco_task("hopper", "hard") if method != "constant" else hopper_default_task()
-    cfg = _morse_config(10**9, 0, method)
+    cfg = TrainConfig(**{**_morse_config(10**9, 0, method).to_dict(), "env_workers": env_workers})
     if method != "constant":
         cfg = TrainConfig(
             **{
@@ -226,12 +226,16 @@ def _time_morse(method: str, epochs: int) -> dict[str, float]:
             }
         )
     tr = Trainer(cfg, task)
-    tr.run_epoch()  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(epochs):
-        tr.run_epoch()
-    wall = time.perf_counter() - t0
+    try:
+        tr.run_epoch()  # warm-up
+        t0 = time.perf_counter()
+        for _ in range(epochs):
+            tr.run_epoch()
+        wall = time.perf_counter() - t0
+    finally:
+        tr.runner.close()
     return {
+        "env_workers": env_workers,
         "steps_per_s": epochs * cfg.steps_per_epoch / wall,
         "wall_s": wall,
         "epochs": epochs,
@@ -258,6 +262,8 @@ def run_throughput(args: argparse.Namespace) -> int:
         "sb3_ppo": _time_sb3(args.epochs),
         "morse_ppo_constant": _time_morse("constant", args.epochs),
         "morse_full": _time_morse("morse", args.epochs),
+        # The same PPO with the second half of the 32 envs stepped in a worker process (second core).
+        "morse_ppo_constant_env_worker": _time_morse("constant", args.epochs, env_workers=1),
     }
     body = {
         "command": "morse bench throughput " + shlex.join(sys.argv[3:]),
@@ -268,6 +274,9 @@ def run_throughput(args: argparse.Namespace) -> int:
         "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
         **res,
         "speedup_vs_sb3": res["morse_ppo_constant"]["steps_per_s"] / res["sb3_ppo"]["steps_per_s"],
+        "speedup_vs_sb3_env_worker": res["morse_ppo_constant_env_worker"]["steps_per_s"]
+        / res["sb3_ppo"]["steps_per_s"],
+        "load_average_1min_at_end": os.getloadavg()[0],
         "morse_overhead": res["morse_ppo_constant"]["steps_per_s"] / res["morse_full"]["steps_per_s"] - 1.0,
     }
     atomic_write_json(args.out, body)

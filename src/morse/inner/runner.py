@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from morse.inner.stepper import LocalEnvs, make_envs
 from morse.inner.storage import EpisodeRecord, RolloutBatch
 from morse.tasks.task import Episode, Task, TaskError, evaluate_term, judge_success
 
@@ -26,7 +27,7 @@ def _env_seed(seed: int, epoch: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, epoch, index]).generate_state(1)[0])
 
 
-def check_spaces(task: Task, env: gym.Env) -> None:
+def check_spaces(task: Task, env: gym.Env | LocalEnvs) -> None:
     """Refuse spaces the learners cannot handle, naming the task and the space."""
     obs_space, act_space = env.observation_space, env.action_space
     if not isinstance(obs_space, gym.spaces.Box):
@@ -60,19 +61,24 @@ class TaskRunner:
         persistent: Carry episodes across epochs (needed when episodes are longer than a rollout, e.g.
             standard 1000-step MuJoCo). The simulator state is then not in the checkpoint: a resumed run
             restarts its episodes, so resume is exact only with ``persistent=False`` (the default).
+        env_workers: 0 steps every env in this process; 1 steps the second half in a worker process
+            (:mod:`morse.inner.stepper`; same results, less wall time when a core is free).
     """
 
-    def __init__(self, task: Task, n_envs: int, seed: int, persistent: bool = False) -> None:
+    def __init__(
+        self, task: Task, n_envs: int, seed: int, persistent: bool = False, env_workers: int = 0
+    ) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         self.task, self.n_envs, self.seed = task, n_envs, seed
+        self.envs = make_envs(task.make_env, n_envs, task.name, env_workers)
         try:
-            self.envs = [task.make_env() for _ in range(n_envs)]
-        except Exception as exc:
-            raise TaskError(f"task {task.name!r}: make_env raised {type(exc).__name__}: {exc}") from exc
-        check_spaces(task, self.envs[0])
-        self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
-        self.action_space = self.envs[0].action_space
+            check_spaces(task, self.envs)
+        except TaskError:
+            self.envs.close()
+            raise
+        self.obs_dim = int(np.prod(self.envs.observation_space.shape))
+        self.action_space = self.envs.action_space
         self.discrete = isinstance(self.action_space, gym.spaces.Discrete)
         self.names = task.term_names
         self.episodes_done = 0
@@ -96,8 +102,7 @@ class TaskRunner:
         return np.clip(a, self.action_space.low, self.action_space.high)
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        self.envs.close()
 
     @torch.no_grad()
     def collect(
@@ -121,8 +126,8 @@ class TaskRunner:
         else:
             obs = np.stack(
                 [
-                    self._obs(env.reset(seed=_env_seed(self.seed, epoch, i))[0], i, 0)
-                    for i, env in enumerate(self.envs)
+                    self._obs(self.envs.reset(i, seed=_env_seed(self.seed, epoch, i))[0], i, 0)
+                    for i in range(n)
                 ]
             )
             traces = [_Trace(self.names) for _ in range(n)]
@@ -138,10 +143,11 @@ class TaskRunner:
             acts.append(a_t)
             logps.append(logp_t)
             a_np = self._env_actions(a_t.numpy())
-            for i, env in enumerate(self.envs):
+            results = self.envs.step(a_np)
+            for i in range(n):
                 tr = traces[i]
                 act = a_np[i]
-                nxt, _, terminated, truncated, info = env.step(act)
+                nxt, _, terminated, truncated, info = results[i]
                 nxt = self._obs(nxt, i, t)
                 where = f"env {i}, step {t} of epoch {epoch}, episode {self.episodes_done}"
                 for j, name in enumerate(self.names):
@@ -170,7 +176,7 @@ class TaskRunner:
                         EpisodeRecord(ok, ep.length, {m: float(v.sum()) for m, v in ep.terms.items()})
                     )
                     traces[i] = _Trace(self.names)
-                    nxt = self._obs(env.reset()[0], i, t)
+                    nxt = self._obs(self.envs.reset(i)[0], i, t)
                 obs[i] = nxt
         if self.persistent:
             self._carry = (obs, traces)

@@ -70,8 +70,8 @@ def _check_same_config(run: RunDir, config: TrainConfig) -> None:
     """Resuming under another configuration would mix two runs: refuse, naming the fields that differ."""
     if not run.config_file.is_file():
         return
-    saved = {k: v for k, v in run.read_config().items() if k != "commit"}
-    now = json.loads(json.dumps(config.to_dict()))  # tuples -> lists, as in the saved file
+    saved = TrainConfig.identity(run.read_config())
+    now = TrainConfig.identity(config.to_dict())
     diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
     if diff:
         details = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in diff)

@@ -105,6 +105,8 @@ class TrainConfig:
         tensorboard: Also write TensorBoard events (needs the ``tensorboard`` extra).
         persistent_episodes: Carry episodes across epochs instead of resetting every env at each epoch
             (for episodes longer than ``n_steps``); resume then restarts the episodes in progress.
+        env_workers: 0 steps every env in this process; 1 steps the second half of the envs in a worker
+            process on another core (identical results; faster when a core is free, e.g. a single run).
     """
 
     task: str = "cartpole-mo"
@@ -137,6 +139,7 @@ class TrainConfig:
     learner: dict[str, Any] = field(default_factory=dict)
     tensorboard: bool = False
     persistent_episodes: bool = False
+    env_workers: int = 0
 
     def __post_init__(self) -> None:
         method_spec(self.method)
@@ -158,6 +161,8 @@ class TrainConfig:
             raise ValueError(
                 f"eval_episodes must be >= 0 (0 skips the final evaluation), got {self.eval_episodes}"
             )
+        if self.env_workers not in (0, 1):
+            raise ValueError(f"env_workers must be 0 or 1, got {self.env_workers}")
         if self.min_weight_updates > self.max_weight_updates:
             raise ValueError("min_weight_updates must be <= max_weight_updates")
 
@@ -175,6 +180,16 @@ class TrainConfig:
     @classmethod
     def field_names(cls) -> set[str]:
         return {f.name for f in fields(cls)}
+
+    #: Fields that change how a run is executed or logged, never its numbers.
+    EXECUTION_ONLY = ("env_workers", "tensorboard", "checkpoint_every")
+
+    @classmethod
+    def identity(cls, d: dict[str, Any]) -> dict[str, Any]:
+        """What makes two configs the same run: ``d`` (a saved ``config.json``; ``commit`` and missing
+        fields allowed) with defaults filled in, JSON-normalised, execution-only fields dropped."""
+        full = json.loads(json.dumps(cls.from_dict({k: v for k, v in d.items() if k != "commit"}).to_dict()))
+        return {k: v for k, v in full.items() if k not in cls.EXECUTION_ONLY}
 
     @classmethod
     def parse_overrides(cls, items: list[str]) -> dict[str, Any]:

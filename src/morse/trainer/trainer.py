@@ -57,7 +57,9 @@ class Trainer:
         self.task = task if task is not None else make_task(config.task, **config.task_kwargs)
         torch.manual_seed(config.seed)
         self.rng = np.random.default_rng(config.seed)
-        self.runner = TaskRunner(self.task, config.n_envs, config.seed, config.persistent_episodes)
+        self.runner = TaskRunner(
+            self.task, config.n_envs, config.seed, config.persistent_episodes, config.env_workers
+        )
         self.names = self.task.weight_names
         lo, hi = self.task.bounds
         self.init_weights = self._initial_weights()

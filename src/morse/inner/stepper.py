@@ -1,0 +1,169 @@
+"""Stepping N environments: all in this process, or the second half in a worker process on another core.
+
+:class:`LocalEnvs` steps every env in turn. :class:`SplitEnvs` forks one worker that owns envs
+``[n_local, N)``: at each step the worker's actions go out first, this process steps its own envs while the
+worker steps the others, then the worker's results come back. Each env sees exactly the same calls in the
+same order either way, so a run gives the same numbers with or without the worker; only wall time
+changes (the worker needs a free core: on this 2-core machine it pays off for a single run, not when two
+runs already share the cores).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from typing import Any
+
+import gymnasium as gym
+
+from morse.tasks.task import TaskError
+
+StepResult = tuple[Any, float, bool, bool, dict]
+
+
+def _step_all(envs: Sequence[gym.Env], actions: Sequence[Any], first: int, name: str) -> list[StepResult]:
+    """Step each env; an exception becomes a TaskError naming the task and the env's global index."""
+    out = []
+    for j, (env, a) in enumerate(zip(envs, actions, strict=True)):
+        try:
+            out.append(env.step(a))
+        except Exception as exc:
+            raise TaskError(
+                f"task {name!r}: env {first + j}: step raised {type(exc).__name__}: {exc}"
+            ) from exc
+    return out
+
+
+class LocalEnvs:
+    """Every env in this process.
+
+    Args:
+        make_env: Builds one env.
+        n_envs: How many.
+        name: Task name, for error messages.
+    """
+
+    def __init__(self, make_env: Callable[[], gym.Env], n_envs: int, name: str) -> None:
+        self.name = name
+        try:
+            self.envs = [make_env() for _ in range(n_envs)]
+        except Exception as exc:
+            raise TaskError(f"task {name!r}: make_env raised {type(exc).__name__}: {exc}") from exc
+        self.n_envs = n_envs
+        self.observation_space = self.envs[0].observation_space
+        self.action_space = self.envs[0].action_space
+
+    def step(self, actions: Sequence[Any]) -> list[StepResult]:
+        """``env_i.step(actions[i])`` for every env, in index order."""
+        return _step_all(self.envs, actions, 0, self.name)
+
+    def reset(self, i: int, seed: int | None = None) -> tuple[Any, dict]:
+        return self.envs[i].reset(seed=seed)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def _worker(conn: Connection, make_env: Callable[[], gym.Env], n_envs: int, first: int, name: str) -> None:
+    """Serve ``step`` / ``reset`` / ``close`` for envs ``[first, first + n_envs)``; errors are sent back."""
+    envs: list[gym.Env] = []
+    try:
+        envs = [make_env() for _ in range(n_envs)]
+        conn.send(("ok", None))
+        while True:
+            cmd, arg = conn.recv()
+            try:
+                if cmd == "step":
+                    conn.send(("ok", _step_all(envs, arg, first, name)))
+                elif cmd == "reset":
+                    j, seed = arg
+                    conn.send(("ok", envs[j].reset(seed=seed)))
+                else:
+                    break
+            except TaskError as exc:
+                conn.send(("error", str(exc)))
+            except Exception as exc:
+                conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"))
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except Exception as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"))
+    finally:
+        for env in envs:
+            env.close()
+        conn.close()
+
+
+class SplitEnvs(LocalEnvs):
+    """Envs ``[0, n_local)`` here, ``[n_local, N)`` in one forked worker process, stepped concurrently.
+
+    Args:
+        make_env: Builds one env (called in both processes; with ``fork`` it need not be picklable).
+        n_envs: How many in all (>= 2).
+        name: Task name, for error messages.
+
+    Raises:
+        ValueError: Fewer than 2 envs, or no ``fork`` start method on this platform.
+    """
+
+    def __init__(self, make_env: Callable[[], gym.Env], n_envs: int, name: str) -> None:
+        if n_envs < 2:
+            raise ValueError(f"env_workers=1 needs n_envs >= 2, got {n_envs}")
+        if "fork" not in mp.get_all_start_methods():
+            raise ValueError("env_workers=1 needs the 'fork' start method (Linux); use env_workers=0")
+        self.n_local = n_envs // 2
+        super().__init__(make_env, self.n_local, name)
+        self.n_envs = n_envs
+        self._conn, child = mp.get_context("fork").Pipe()
+        self._proc = mp.get_context("fork").Process(
+            target=_worker, args=(child, make_env, n_envs - self.n_local, self.n_local, name), daemon=True
+        )
+        self._proc.start()
+        child.close()
+        self._recv("starting")
+
+    def _recv(self, what: str) -> Any:
+        try:
+            status, payload = self._conn.recv()
+        except EOFError as exc:
+            raise TaskError(f"task {self.name!r}: the env worker process died while {what}") from exc
+        if status == "error":
+            raise TaskError(f"task {self.name!r}: env worker failed while {what}: {payload}")
+        return payload
+
+    def step(self, actions: Sequence[Any]) -> list[StepResult]:
+        self._conn.send(("step", list(actions[self.n_local :])))
+        try:
+            local = _step_all(self.envs, actions[: self.n_local], 0, self.name)
+        except TaskError:
+            self._conn.recv()  # the worker's answer to this step: keep the pipe in step
+            raise
+        return local + self._recv(f"stepping envs {self.n_local}..{self.n_envs - 1}")
+
+    def reset(self, i: int, seed: int | None = None) -> tuple[Any, dict]:
+        if i < self.n_local:
+            return self.envs[i].reset(seed=seed)
+        self._conn.send(("reset", (i - self.n_local, seed)))
+        return self._recv(f"resetting env {i}")
+
+    def close(self) -> None:
+        super().close()
+        if self._proc.is_alive():
+            try:
+                self._conn.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+            self._proc.join(timeout=5)
+            if self._proc.is_alive():
+                self._proc.terminate()
+        self._conn.close()
+
+
+def make_envs(make_env: Callable[[], gym.Env], n_envs: int, name: str, workers: int = 0) -> LocalEnvs:
+    """:class:`LocalEnvs` (``workers = 0``) or :class:`SplitEnvs` (``workers = 1``)."""
+    if workers not in (0, 1):
+        raise ValueError(f"env_workers must be 0 or 1, got {workers}")
+    return SplitEnvs(make_env, n_envs, name) if workers else LocalEnvs(make_env, n_envs, name)

@@ -1,0 +1,78 @@
+"""Stepping envs in a worker process changes wall time only: the numbers are the same as in-process."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from morse.inner.stepper import LocalEnvs, SplitEnvs, make_envs
+from morse.tasks.task import TaskError
+from morse.trainer.api import train
+
+
+def test_split_steps_like_local():
+    make = lambda: gym.make("CartPole-v1")  # noqa: E731
+    local, split = LocalEnvs(make, 5, "cp"), SplitEnvs(make, 5, "cp")
+    try:
+        assert split.n_local == 2
+        for i in range(5):
+            np.testing.assert_array_equal(local.reset(i, seed=i)[0], split.reset(i, seed=i)[0])
+        rng = np.random.default_rng(0)
+        for _ in range(30):
+            acts = [int(a) for a in rng.integers(0, 2, 5)]
+            a, b = local.step(acts), split.step(acts)
+            for (o1, r1, t1, u1, _), (o2, r2, t2, u2, _) in zip(a, b, strict=True):
+                np.testing.assert_array_equal(o1, o2)
+                assert (r1, t1, u1) == (r2, t2, u2)
+            for i, res in enumerate(a):
+                if res[2] or res[3]:
+                    local.reset(i)
+                    split.reset(i)
+    finally:
+        local.close()
+        split.close()
+
+
+def test_training_is_identical_with_an_env_worker():
+    kw = dict(method="morse", total_steps=3_000, seed=3, eval_episodes=5, n_envs=4, explore_every=2)
+    a = train("cartpole-mo", env_workers=0, **kw)
+    b = train("cartpole-mo", env_workers=1, **kw)
+    assert a.weights == b.weights
+    assert a.success_rate == b.success_rate
+    assert [r["success_rate"] for r in a.history] == [r["success_rate"] for r in b.history]
+
+
+class _Broken(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(1, dtype=np.float32), {}
+
+    def step(self, action):
+        if int(action) == 1:
+            raise RuntimeError("simulator exploded")
+        return np.zeros(1, dtype=np.float32), 0.0, False, False, {}
+
+
+@pytest.mark.parametrize("cls", [LocalEnvs, SplitEnvs])
+def test_a_failing_env_is_named_and_the_others_keep_working(cls):
+    envs = cls(_Broken, 4, "broken-task")
+    try:
+        with pytest.raises(
+            TaskError, match=r"broken-task.*env 2: step raised RuntimeError: simulator exploded"
+        ):
+            envs.step([0, 0, 1, 0])
+        with pytest.raises(TaskError, match=r"env 0: step raised"):
+            envs.step([1, 0, 0, 0])
+        assert len(envs.step([0, 0, 0, 0])) == 4  # still in sync after both failures
+    finally:
+        envs.close()
+
+
+def test_bad_worker_counts_are_refused():
+    with pytest.raises(ValueError, match="env_workers must be 0 or 1"):
+        make_envs(_Broken, 4, "t", workers=2)
+    with pytest.raises(ValueError, match="n_envs >= 2"):
+        SplitEnvs(_Broken, 1, "t")
