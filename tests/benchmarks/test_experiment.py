@@ -82,3 +82,20 @@ def test_unknown_override_names_the_key():
         "explore_every": 10,
         "task": "hopper",
     }
+
+
+def test_aliases_copy_the_source_row(tmp_path):
+    res = tmp_path / "results.json"
+    out = run_experiment(
+        [_spec("oracle/easy", 0)],
+        res,
+        tmp_path / "runs",
+        "c",
+        workers=1,
+        log=lambda m: None,
+        aliases={"oracle/hard": ("oracle/easy", {"level": "hard"}), "x": ("missing", {})},
+    )
+    rows = {r["key"]: r for r in out["runs"]}
+    assert set(rows) == {"oracle/easy", "oracle/hard"}  # an alias without a finished source is skipped
+    assert rows["oracle/hard"]["same_run_as"] == "oracle/easy" and rows["oracle/hard"]["level"] == "hard"
+    assert rows["oracle/hard"]["success_rate"] == rows["oracle/easy"]["success_rate"]

@@ -151,6 +151,7 @@ def run_experiment(
     summarize_fn: Callable[[list[dict[str, Any]]], list[dict[str, Any]]] | None = None,
     extra: dict[str, Any] | None = None,
     log: Callable[[str], None] = print,
+    aliases: dict[str, tuple[str, dict[str, Any]]] | None = None,
 ) -> dict[str, Any]:
     """Run every spec not yet in ``results_path``; returns the final results dict.
 
@@ -163,6 +164,9 @@ def run_experiment(
         summarize_fn: ``runs -> summary rows`` (default: by method).
         extra: More top-level fields to write.
         log: Progress messages.
+        aliases: ``{key: (source_key, meta)}``: runs that would be bit-identical to another spec's (e.g. the
+            Oracle, whose weights do not depend on the level); after the runs, each is written as a copy of
+            its source's row with ``meta`` applied and ``same_run_as = source_key``.
     """
     results_path = Path(results_path)
     specs = list(specs)
@@ -191,15 +195,17 @@ def run_experiment(
         return out
 
     out = write(None)
-    if not todo:
-        return out
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     args = [(s, str(run_root), commit) for s in todo]
-    with ctx.Pool(max(1, workers), maxtasksperchild=1) as pool:
+    with ctx.Pool(max(1, min(workers, len(args) or 1)), maxtasksperchild=1) as pool:
         for i, row in enumerate(pool.imap_unordered(_star, args), 1):
             out = write(row)
             status = row.get("error") or f"success {row['success_rate']:.2f} ({row['wall_s']:.0f} s)"
             log(f"[{i}/{len(args)}] {row['key']}: {status}")
+    for key, (source, meta) in (aliases or {}).items():
+        src = next((r for r in out["runs"] if r["key"] == source and "error" not in r), None)
+        if src is not None:
+            out = write({**src, **meta, "key": key, "same_run_as": source})
     return out
 
 

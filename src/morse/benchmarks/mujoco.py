@@ -61,47 +61,64 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from morse.tasks.registry import make_task
 
     if args.calibrate:
         return calibrate(args)
     overrides = TrainConfig.parse_overrides(args.set)
-    specs = []
+    specs: dict[str, RunSpec] = {}
+    aliases: dict[str, tuple[str, dict[str, Any]]] = {}
     for env in args.env:
         for level in args.level:
-            task = make_task(env, level=level)
-            base = TrainConfig.task_defaults(task.defaults)
-            learner = dict(task.defaults.get("ppo_config", {}))
             for label in args.methods:
                 for seed in range(args.seeds):
-                    cfg = TrainConfig(
-                        **{
-                            **base,
-                            "task": env,
-                            "task_kwargs": {"level": level},
-                            "method": LABELS[label],
-                            "seed": seed,
-                            "total_steps": args.steps,
-                            "learner": learner,
-                            "checkpoint_every": 5,
-                            **overrides,
-                        }
-                    )
-                    meta = {"env": env, "level": level, "overrides": overrides}
-                    specs.append(RunSpec(f"{env}/{level}/{label}/s{seed}", label, cfg, meta))
+                    key = f"{env}/{level}/{label}/s{seed}"
+                    if label == "Oracle" and level != "easy":
+                        # The Oracle's weights are the table's, inside both boxes: the level changes
+                        # nothing about its run, so the hard row is the easy run's (checked on Hopper:
+                        # identical curves). Run it once, at easy.
+                        source = f"{env}/easy/{label}/s{seed}"
+                        aliases[key] = (source, {"level": level})
+                        level_run = "easy"
+                    else:
+                        source, level_run = key, level
+                    if source not in specs:
+                        specs[source] = _spec(env, level_run, label, seed, args.steps, overrides)
     out = Path(args.out)
     command = "morse experiment mujoco " + shlex.join(sys.argv[3:])
     data = run_experiment(
-        specs,
+        specs.values(),
         out / "results.json",
         args.runs_dir,
         command,
         args.workers,
         summarize_fn=summarize_by(["env", "level", "method"]),
+        aliases=aliases,
     )
     write_report(data, out)
     print((out / "table.md").read_text())
     return 0
+
+
+def _spec(env: str, level: str, label: str, seed: int, steps: int, overrides: dict[str, Any]) -> RunSpec:
+    """One run: the task's defaults (PPO, tab:hyperparameter) at ``steps``, plus ``overrides``."""
+    from morse.tasks.registry import make_task
+
+    task = make_task(env, level=level)
+    cfg = TrainConfig(
+        **{
+            **TrainConfig.task_defaults(task.defaults),
+            "task": env,
+            "task_kwargs": {"level": level},
+            "method": LABELS[label],
+            "seed": seed,
+            "total_steps": steps,
+            "learner": dict(task.defaults.get("ppo_config", {})),
+            "checkpoint_every": 5,
+            **overrides,
+        }
+    )
+    meta = {"env": env, "level": level, "overrides": overrides}
+    return RunSpec(f"{env}/{level}/{label}/s{seed}", label, cfg, meta)
 
 
 def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, Any]:
