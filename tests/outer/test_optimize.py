@@ -68,11 +68,11 @@ def test_result_fields_are_consistent() -> None:
 
 
 def test_morse_finds_the_needle_where_gradient_ascent_fails() -> None:
-    seeds = range(10)
+    seeds = range(20)  # measured at the defaults: morse 12 / 20, gradient 2 / 20
     morse = [optimize(needle, 2, method="morse", seed=s).f_final > 0.9 for s in seeds]
     grad = [optimize(needle, 2, method="gradient", seed=s).f_final > 0.9 for s in seeds]
-    assert sum(morse) >= 6, morse
-    assert sum(grad) <= 3, grad
+    assert sum(morse) >= 10, morse
+    assert sum(grad) <= 5, grad
 
 
 @pytest.mark.parametrize("sampler", ["random", "rnd", "cem", "cma", "bo"])

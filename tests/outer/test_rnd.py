@@ -89,3 +89,19 @@ def test_rnd_sampler_prefers_novel_candidates_and_stays_in_bounds() -> None:
     dist = np.linalg.norm(cand - [-0.6, -0.6], axis=1)
     uniform = np.linalg.norm(rng.uniform(-1, 1, size=(4000, 2)) - [-0.6, -0.6], axis=1)
     assert np.median(dist) > np.median(uniform)
+
+
+def test_diverse_picks_spread_out_instead_of_clustering() -> None:
+    def spread(diverse: bool) -> float:
+        rng = np.random.default_rng(11)
+        hist = _history(rng)
+        smp = RNDSampler(LO, HI, normalize=True, n_pick=6, tau=10.0, diverse=diverse, seed=0)
+        gaps = []
+        for _ in range(10):
+            c = smp.propose(hist, np.zeros(len(hist)), rng)
+            assert len(c) == 6 and len({tuple(x) for x in c}) == 6  # distinct candidates
+            d = np.linalg.norm(c[:, None] - c[None], axis=-1)
+            gaps.append(d[np.triu_indices(6, 1)].min())  # closest pair among the picks
+        return float(np.mean(gaps))
+
+    assert spread(True) > 2 * spread(False)

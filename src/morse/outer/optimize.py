@@ -20,11 +20,17 @@ from morse.outer.samplers import SAMPLERS, make_sampler
 METHODS = ("gradient", "periodic", "morse-paper", "morse")
 _PRESET = {"gradient": "none", "periodic": "periodic", "morse-paper": "paper", "morse": "morse"}
 
-#: Defaults of our ``morse`` method for the RND sampler; one set for every landscape family. ``n_pick = 5``
-#: novel candidates are evaluated per jump and the best is taken (tuned on landscape seeds 100..109, not
-#: the benchmark's 0..9: average 0.943 with 3 picks -> 0.950 with 5, 0.924 with 2; see
-#: ``scripts/tune_synthetic.py``).
-MORSE_RND_DEFAULTS: dict[str, Any] = {"normalize": True, "n_pick": 5, "perf_weight": 0.0}
+#: Defaults of our ``morse`` method for the RND sampler; one set for every landscape family: ``n_pick = 8``
+#: novel candidates are evaluated per jump and the best is taken. They are picked one at a time by
+#: ``softmax(tau * novelty)`` (novelty rescaled to [0, 1] over the candidates, tau = 10 as in App. A.2),
+#: each pick damping the scores near it (``diverse``), so the probes cover several novel regions instead of
+#: clustering in the most novel one. Tuned on landscape seeds 100..109, never the benchmark's 0..9
+#: (``scripts/tune_synthetic.py``; average over the 3 families). Without ``diverse``: tau 10 with
+#: 2 / 3 / 5 / 6 / 8 / 10 probes 0.924 / 0.943 / 0.950 / 0.952 / 0.956 / 0.956; tau 5 with 5 / 8 / 10
+#: probes 0.949 / 0.962 / 0.958; a nearby-performance term (perf_weight 0.5 / 1.0) lowered it to
+#: 0.943 / 0.932. With ``diverse``: 5 probes tau 10 0.960, 8 probes tau 10 0.964, tau 5 0.960,
+#: tau 5 with bandwidth 0.5 0.964.
+MORSE_RND_DEFAULTS: dict[str, Any] = {"normalize": True, "n_pick": 8, "diverse": True, "perf_weight": 0.0}
 
 
 @dataclass

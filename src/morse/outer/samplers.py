@@ -90,6 +90,10 @@ class RNDSampler(Sampler):
         perf_weight: Weight of the nearby-performance estimate in the score.
         bandwidth: Kernel bandwidth of that estimate, in units of the box scaled to ``[-1, 1]``.
         n_pick: Candidates returned per proposal.
+        diverse: Pick the ``n_pick`` one at a time, each time damping the scores of the candidates near
+            the ones already picked by ``1 - exp(-d^2 / (2 bandwidth^2))`` (d in the box scaled to
+            ``[-1, 1]``), as if the picked ones had been visited; without it the picks cluster in the
+            single most novel region.
         seed: Seeds the RND networks.
         rnd_kwargs: Passed to :class:`~morse.outer.rnd.RNDNovelty`.
     """
@@ -104,6 +108,7 @@ class RNDSampler(Sampler):
         perf_weight: float = 0.0,
         bandwidth: float = 0.25,
         n_pick: int = 1,
+        diverse: bool = False,
         seed: int = 0,
         **rnd_kwargs: Any,
     ) -> None:
@@ -111,6 +116,7 @@ class RNDSampler(Sampler):
         self.rnd = RNDNovelty(self.lo, self.hi, seed=seed, **rnd_kwargs)
         self.n_candidates, self.tau, self.normalize = n_candidates, tau, normalize
         self.perf_weight, self.bandwidth, self.n_pick = perf_weight, bandwidth, n_pick
+        self.diverse = diverse
         self.needs_evaluation = n_pick > 1
 
     def scores(self, cand: np.ndarray, history_x: np.ndarray, history_f: np.ndarray) -> np.ndarray:
@@ -131,8 +137,19 @@ class RNDSampler(Sampler):
         cand = self.uniform(self.n_candidates, rng)
         if len(history_x):
             self.rnd.fit(history_x)
-        idx = softmax_choice(self.scores(cand, history_x, history_f), self.tau, rng, self.n_pick)
-        return cand[idx]
+        scores = self.scores(cand, history_x, history_f)
+        if not self.diverse or self.n_pick == 1:
+            return cand[softmax_choice(scores, self.tau, rng, self.n_pick)]
+        scaled = cand * (2.0 / (self.hi - self.lo))
+        picked: list[int] = []
+        for _ in range(min(self.n_pick, len(cand))):
+            z = scores.copy()
+            z[picked] = -np.inf
+            i = int(softmax_choice(z, self.tau, rng, 1)[0])
+            picked.append(i)
+            d2 = ((scaled - scaled[i]) ** 2).sum(-1)
+            scores = scores * (1.0 - np.exp(-0.5 * d2 / self.bandwidth**2))
+        return cand[picked]
 
     def state_dict(self) -> dict[str, Any]:
         return {"rnd": self.rnd.state_dict()}
