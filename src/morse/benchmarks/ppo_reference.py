@@ -207,13 +207,18 @@ def add_throughput_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/throughput.json")
 
 
-def _time_morse(method: str, epochs: int, env_workers: int = 0) -> dict[str, float]:
+def _time_morse(
+    method: str, epochs: int, env_workers: int = 0, task_name: str = "hopper-default-reward"
+) -> dict[str, float]:
+    """Env steps/s of ``method`` on standard Hopper-v5 (``hopper-default-reward``) or on ``hopper-hard``
+    (the MuJoCo task: 100-step episodes, our terms and success; same PPO layout)."""
     from morse.envs.mujoco_tasks import mujoco_task
     from morse.trainer.trainer import Trainer
 
-    task = mujoco_task("hopper", "hard") if method != "constant" else hopper_default_task()
+    hard = task_name == "hopper-hard"
+    task = mujoco_task("hopper", "hard") if hard else hopper_default_task()
     cfg = TrainConfig(**{**_morse_config(10**9, 0, method).to_dict(), "env_workers": env_workers})
-    if method != "constant":
+    if hard:
         cfg = TrainConfig(
             **{
                 **cfg.to_dict(),
@@ -235,6 +240,7 @@ def _time_morse(method: str, epochs: int, env_workers: int = 0) -> dict[str, flo
     finally:
         tr.runner.close()
     return {
+        "task": task_name,
         "env_workers": env_workers,
         "steps_per_s": epochs * cfg.steps_per_epoch / wall,
         "wall_s": wall,
@@ -261,7 +267,9 @@ def run_throughput(args: argparse.Namespace) -> int:
     res = {
         "sb3_ppo": _time_sb3(args.epochs),
         "morse_ppo_constant": _time_morse("constant", args.epochs),
-        "morse_full": _time_morse("morse", args.epochs),
+        # Full MORSE against constant weights on the same task (hopper-hard), one right after the other.
+        "hard_constant": _time_morse("constant", args.epochs, task_name="hopper-hard"),
+        "morse_full": _time_morse("morse", args.epochs, task_name="hopper-hard"),
         # The same PPO with the second half of the 32 envs stepped in a worker process (second core).
         "morse_ppo_constant_env_worker": _time_morse("constant", args.epochs, env_workers=1),
     }
@@ -277,7 +285,7 @@ def run_throughput(args: argparse.Namespace) -> int:
         "speedup_vs_sb3_env_worker": res["morse_ppo_constant_env_worker"]["steps_per_s"]
         / res["sb3_ppo"]["steps_per_s"],
         "load_average_1min_at_end": os.getloadavg()[0],
-        "morse_overhead": res["morse_ppo_constant"]["steps_per_s"] / res["morse_full"]["steps_per_s"] - 1.0,
+        "morse_overhead": res["hard_constant"]["steps_per_s"] / res["morse_full"]["steps_per_s"] - 1.0,
     }
     atomic_write_json(args.out, body)
     print(Path(args.out).read_text())
