@@ -19,6 +19,7 @@ import platform
 import shlex
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -202,8 +203,9 @@ def run_vs(args: argparse.Namespace) -> int:
 
 def add_throughput_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--epochs", type=int, default=8, help="PPO iterations timed per configuration (+1 warm-up)"
+        "--epochs", type=int, default=6, help="PPO iterations timed per configuration (+1 warm-up)"
     )
+    p.add_argument("--repeats", type=int, default=3, help="interleaved rounds over all configurations")
     p.add_argument("--out", default="results/throughput.json")
 
 
@@ -261,31 +263,43 @@ def _time_sb3(epochs: int) -> dict[str, float]:
 
 
 def run_throughput(args: argparse.Namespace) -> int:
+    """Env steps/s of each configuration, ``--repeats`` interleaved rounds (drifting load hits all alike)."""
     import torch
 
     torch.set_num_threads(1)
-    res = {
-        "sb3_ppo": _time_sb3(args.epochs),
-        "morse_ppo_constant": _time_morse("constant", args.epochs),
-        # Full MORSE against constant weights on the same task (hopper-hard), one right after the other.
-        "hard_constant": _time_morse("constant", args.epochs, task_name="hopper-hard"),
-        "morse_full": _time_morse("morse", args.epochs, task_name="hopper-hard"),
+    configs: dict[str, Callable[[], dict[str, float]]] = {
+        "sb3_ppo": lambda: _time_sb3(args.epochs),
+        "morse_ppo_constant": lambda: _time_morse("constant", args.epochs),
+        # Full MORSE against constant weights on the same task (hopper-hard).
+        "hard_constant": lambda: _time_morse("constant", args.epochs, task_name="hopper-hard"),
+        "morse_full": lambda: _time_morse("morse", args.epochs, task_name="hopper-hard"),
         # The same PPO with the second half of the 32 envs stepped in a worker process (second core).
-        "morse_ppo_constant_env_worker": _time_morse("constant", args.epochs, env_workers=1),
+        "morse_ppo_constant_env_worker": lambda: _time_morse("constant", args.epochs, env_workers=1),
     }
+    rounds: dict[str, list[dict[str, float]]] = {k: [] for k in configs}
+    for r in range(args.repeats):
+        for name, fn in configs.items():
+            rounds[name].append(fn())
+            print(f"round {r}: {name} {rounds[name][-1]['steps_per_s']:.0f} steps/s", flush=True)
+    res = {name: {**summarize([x["steps_per_s"] for x in rs]), "rounds": rs} for name, rs in rounds.items()}
+
+    def ratio(a: str, b: str) -> float:
+        return float(res[a]["mean"] / res[b]["mean"])
+
     body = {
         "command": "morse bench throughput " + shlex.join(sys.argv[3:]),
         "commit": git_commit(),
         "env": ENV_ID,
         "layout": LAYOUT,
         "torch_threads": 1,
+        "epochs_per_round": args.epochs,
+        "repeats": args.repeats,
         "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
-        **res,
-        "speedup_vs_sb3": res["morse_ppo_constant"]["steps_per_s"] / res["sb3_ppo"]["steps_per_s"],
-        "speedup_vs_sb3_env_worker": res["morse_ppo_constant_env_worker"]["steps_per_s"]
-        / res["sb3_ppo"]["steps_per_s"],
+        "steps_per_s": res,
+        "speedup_vs_sb3": ratio("morse_ppo_constant", "sb3_ppo"),
+        "speedup_vs_sb3_env_worker": ratio("morse_ppo_constant_env_worker", "sb3_ppo"),
+        "morse_overhead": ratio("hard_constant", "morse_full") - 1.0,
         "load_average_1min_at_end": os.getloadavg()[0],
-        "morse_overhead": res["hard_constant"]["steps_per_s"] / res["morse_full"]["steps_per_s"] - 1.0,
     }
     atomic_write_json(args.out, body)
     print(Path(args.out).read_text())
