@@ -140,3 +140,11 @@ def test_explorer_does_not_perturb_the_training_stream(bandit):
     a = train(bandit, method="gradient", **kw)
     b = train(bandit, method="morse", **kw)
     assert [r["success_rate"] for r in a.history] == [r["success_rate"] for r in b.history]
+
+
+def test_no_wait_skips_the_inner_convergence_gate():
+    kw = dict(total_steps=20_000, seed=1, eval_episodes=1, explore_every=2)
+    waits = [r["event"] for r in train("cartpole-mo", method="morse", **kw).history]
+    plain = [r["event"] for r in train("cartpole-mo", method="morse-no-wait", **kw).history]
+    assert "wait" in waits  # the gate postpones checks while the policy is still learning
+    assert "wait" not in plain and any(e in ("jump", "return") for e in plain)

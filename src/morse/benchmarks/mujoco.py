@@ -29,6 +29,7 @@ LABELS = {
     "wo/ Performance Metric": "morse-no-performance",
     "wo/ Novelty Metric": "morse-no-novelty",
     "wo/ Reset Policy": "morse-no-policy-reset",
+    "MORSE (no wait)": "morse-no-wait",  # ours minus the inner-convergence gate (not in the paper)
 }
 ENVS = ("halfcheetah", "hopper", "walker2d")
 

@@ -16,6 +16,7 @@ METHODS = (
     "morse-no-performance",
     "morse-no-novelty",
     "morse-no-policy-reset",
+    "morse-no-wait",
     "oracle",
 )
 ALGOS = ("reinforce", "ppo")
@@ -33,6 +34,7 @@ class MethodSpec:
         random_reset_every: Gradient w/ Reset: random new weights every this many gradient updates.
         oracle: Use the task's oracle weights, constant.
         gate: Override of the explorer preset's gate (``always``: jump at every check, whatever P).
+        wait: ``morse`` only: postpone checks while the inner loop is still improving (App. A.1).
     """
 
     gradient: bool = False
@@ -42,6 +44,7 @@ class MethodSpec:
     random_reset_every: int = 0
     oracle: bool = False
     gate: str | None = None
+    wait: bool = True
 
 
 def method_spec(method: str) -> MethodSpec:
@@ -61,6 +64,7 @@ def method_spec(method: str) -> MethodSpec:
         "morse-no-performance": MethodSpec(gradient=True, explorer="morse", gate="always"),
         "morse-no-novelty": MethodSpec(gradient=True, explorer="morse", sampler="random"),
         "morse-no-policy-reset": MethodSpec(gradient=True, explorer="morse", reset_policy=False),
+        "morse-no-wait": MethodSpec(gradient=True, explorer="morse", wait=False),
     }
     if method not in specs:
         raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(METHODS)}")

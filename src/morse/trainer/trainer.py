@@ -216,6 +216,7 @@ class Trainer:
         """
         if (
             self.spec.explorer != "morse"
+            or not self.spec.wait
             or self.since_jump > self.cfg.inner_patience * self.cfg.explore_every
         ):
             return False
