@@ -230,7 +230,8 @@ def write_report(data: dict[str, Any], out: Path) -> None:
     """``table.md`` (one row per env/level/method, with the commits and config overrides of its runs) and
     the figures."""
     runs = [r for r in data["runs"] if "error" not in r]
-    commands = sorted({r.get("command", data["command"]) for r in runs}) or [data["command"]]
+    old = "(rows from before per-row commands: see this file's git history)"
+    commands = sorted({r.get("command", old) for r in runs}) or [data["command"]]
     lines = [
         "# MuJoCo (PPO inner loop, 100-step episodes)",
         "",
