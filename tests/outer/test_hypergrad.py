@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import pytest
 import torch
 
 from morse.inner.reinforce import Reinforce, ReinforceConfig
 from morse.inner.storage import RolloutBatch
-from morse.outer.hypergrad import implicit_hypergradient
+from morse.outer.hypergrad import implicit_hypergradient, neumann_solve
 
 torch.set_default_dtype(torch.float32)
 
@@ -61,6 +62,25 @@ def test_divergent_series_is_skipped():
     hg = implicit_hypergradient(inner, outer, [theta], [phi], neumann_steps=5, power_iters=0, neumann_lr=0.5)
     assert hg.skipped
     assert all(float(g.abs().sum()) == 0.0 for g in hg.grads)
+
+
+def test_damping_keeps_an_indefinite_series_finite_and_exact():
+    # A = -d2G/dtheta2 = diag(2, -1) is indefinite: undamped, the series grows along the second axis.
+    h = torch.tensor([2.0, -1.0], dtype=torch.float64)
+    theta = torch.zeros(2, dtype=torch.float64, requires_grad=True)
+    phi = torch.ones(2, dtype=torch.float64, requires_grad=True)
+    inner = lambda th, ph: -0.5 * (h * th[0] ** 2).sum() + th[0] @ ph[0]  # noqa: E731
+    outer = lambda th: th[0] @ torch.tensor([1.0, 1.0], dtype=torch.float64)  # noqa: E731
+    plain = neumann_solve(inner, outer, [theta], [phi], neumann_steps=20, power_iters=10)
+    assert plain.skipped
+    damped = neumann_solve(inner, outer, [theta], [phi], neumann_steps=20, power_iters=10, damping=1.0)
+    assert not damped.skipped
+    # rho(A) = 2 -> lambda = 2, damped A = diag(4, 1), alpha = 1 / 4; truncated series in closed form.
+    a_d, alpha, g = torch.tensor([4.0, 1.0], dtype=torch.float64), 0.25, torch.ones(2, dtype=torch.float64)
+    expect = alpha * sum((1 - alpha * a_d) ** k for k in range(21)) * g
+    torch.testing.assert_close(damped.v[0], expect, rtol=1e-4, atol=1e-9)  # rho from 10 power iterations
+    with pytest.raises(ValueError, match="damping"):
+        neumann_solve(inner, outer, [theta], [phi], damping=-1.0)
 
 
 # --- softmax bandit with exact expectations -------------------------------------------------------------

@@ -76,6 +76,7 @@ def neumann_solve(
     first_order: bool = False,
     power_iters: int = 3,
     growth_tol: float = 1.0,
+    damping: float = 0.0,
 ) -> InverseHVP:
     """``v = A^{-1} g_J`` by the Neumann series (see the module docstring).
 
@@ -93,7 +94,14 @@ def neumann_solve(
             magnitude with the batch and the weights, and a fixed alpha diverges. 0 uses ``neumann_lr`` as is.
         growth_tol: Declare divergence (skip) when the last term's norm exceeds ``growth_tol * ||g_J||``:
             the series grew, as it does along negative-curvature directions of ``A``.
+        damping: Solve with ``A + lambda I`` (Levenberg-Marquardt damping), ``lambda = damping * rho(A)``
+            (``damping`` itself when ``power_iters = 0``), and ``alpha = neumann_lr / (rho + lambda)``. With
+            ``damping >= 1`` every eigenvalue of the damped matrix lies in ``[0, 2 rho]``, so the series
+            cannot grow even where ``A`` has negative curvature (a policy surrogate far from an optimum);
+            the price is a bias towards ``g_J / lambda`` along flat directions. 0 = the paper.
     """
+    if damping < 0:
+        raise ValueError(f"damping must be >= 0, got {damping}")
     theta, phi = list(theta), list(phi)
     g_j = torch.autograd.grad(outer(theta), theta, allow_unused=True)
     g_j = [torch.zeros_like(t) if g is None else g for g, t in zip(g_j, theta, strict=True)]
@@ -108,6 +116,7 @@ def neumann_solve(
         return [-(torch.zeros_like(t) if h is None else h) for t, h in zip(p, hp, strict=True)]
 
     alpha = neumann_lr
+    lam = 0.0 if power_iters > 0 else float(damping)
     if power_iters > 0 and gj_norm > 0:
         p = [g / gj_norm for g in g_j]
         rho = 0.0
@@ -118,13 +127,16 @@ def neumann_solve(
                 break
             p = [x / rho for x in ap]
         if rho > 0 and math.isfinite(rho):
-            alpha = neumann_lr / rho
+            lam = damping * rho
+            alpha = neumann_lr / (rho + lam)
+    elif lam > 0:
+        alpha = neumann_lr / (1.0 + lam)  # no spectral estimate: assume rho(A) ~ 1
     norms = [gj_norm]
     term = [g.clone() for g in g_j]
     acc = [g.clone() for g in g_j]
     skipped = False
     for _ in range(neumann_steps):
-        term = [t - alpha * h for t, h in zip(term, a_times(term), strict=True)]
+        term = [t - alpha * (h + lam * t) for t, h in zip(term, a_times(term), strict=True)]
         norms.append(_flat_norm(term))
         if not math.isfinite(norms[-1]):
             skipped = True
@@ -166,7 +178,7 @@ def implicit_hypergradient(
         theta: Inner parameters.
         phi: Outer parameters.
         **solve_kwargs: Passed to :func:`neumann_solve` (``neumann_steps``, ``neumann_lr``, ``first_order``,
-            ``power_iters``, ``growth_tol``).
+            ``power_iters``, ``growth_tol``, ``damping``).
     """
     sol = neumann_solve(inner, outer, theta, phi, **solve_kwargs)
     zeros = [torch.zeros_like(p) for p in phi]

@@ -89,6 +89,8 @@ class TrainConfig:
         neumann_steps: K of the Neumann series (App. A.2: 5).
         neumann_lr: alpha of the Neumann series.
         first_order: Use ``A^{-1} ~= I`` instead of the Neumann series.
+        neumann_damping: Solve with ``A + damping * rho(A) I`` (0 = the paper; >= 1 keeps the series from
+            diverging where the surrogate has negative curvature; see ``outer.hypergrad.neumann_solve``).
         lr_coef: Learning rate of the constant weights c (App. A.2: 0.0025).
         lr_net: Learning rate of delta_psi (App. A.2: 0.0005).
         min_weight_updates: Least weight updates per outer step (App. A.2: 3).
@@ -126,6 +128,7 @@ class TrainConfig:
     neumann_steps: int = 5
     neumann_lr: float = 1.0
     first_order: bool = False
+    neumann_damping: float = 0.0
     lr_coef: float = 0.0025
     lr_net: float = 0.0005
     min_weight_updates: int = 3
@@ -165,6 +168,8 @@ class TrainConfig:
             raise ValueError(
                 f"eval_episodes must be >= 0 (0 skips the final evaluation), got {self.eval_episodes}"
             )
+        if self.neumann_damping < 0:
+            raise ValueError(f"neumann_damping must be >= 0, got {self.neumann_damping}")
         if self.env_workers not in (0, 1):
             raise ValueError(f"env_workers must be 0 or 1, got {self.env_workers}")
         if self.min_weight_updates > self.max_weight_updates:

@@ -155,6 +155,7 @@ class Trainer:
             neumann_steps=cfg.neumann_steps,
             neumann_lr=cfg.neumann_lr,
             first_order=cfg.first_order,
+            damping=cfg.neumann_damping,
         )
         if sol.skipped:
             self.log.neumann_skips += 1
