@@ -251,7 +251,7 @@ def write_report(data: dict[str, Any], out: Path, others: list[dict[str, Any]] |
 
 
 def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]:
-    """Rows ``method | runs reaching the target | median env steps to it`` for each env/level of the sweep."""
+    """Rows ``method | runs reaching the target | env steps of each run, by seed`` per env and level."""
     target = data["target"]
     lines = [
         "",
@@ -265,7 +265,7 @@ def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]
         groups: dict[str, list[int | None]] = {
             LABEL: [r["steps_to_target"] for r in data["runs"] if (r["env"], r["level"]) == (env, level)]
         }
-        for r in others:
+        for r in sorted(others, key=lambda r: (str(r.get("method")), r.get("seed", 0))):
             if (r.get("env"), r.get("level")) == (env, level) and "curve" in r:
                 groups.setdefault(r["method"], []).append(first_crossing([r["curve"]], target))
         for method, hits in groups.items():
