@@ -71,11 +71,7 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
     out = Path(run_root) / spec.key.replace("/", "_").replace(" ", "_")
     t0 = time.perf_counter()
     try:
-        resume = (out / "checkpoint.pt").is_file()
-        if resume and not config_matches(out, spec.config):
-            set_aside(out)  # started under other settings: keep it, but start this run afresh
-            resume = False
-        res = run_training(spec.config, out, resume=resume, progress=False)
+        res = run_training(spec.config, out, resume=resumable(out, spec.config), progress=False)
     except Exception as exc:  # recorded, never fatal to the experiment
         return {
             "key": spec.key,
@@ -105,17 +101,18 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
     }
 
 
-def config_matches(out: Path, config: TrainConfig) -> bool:
-    return TrainConfig.identity(read_json(out / "config.json")) == TrainConfig.identity(config.to_dict())
-
-
-def set_aside(out: Path) -> Path:
-    """Rename a stale run directory to ``<name>.stale-<n>`` (never deleted) and return the new path."""
+def resumable(out: Path, config: TrainConfig) -> bool:
+    """Whether ``out`` holds a checkpoint of this very config. A checkpoint of another config is set aside
+    (renamed ``<name>.stale-<n>``, never deleted) so that the run starts afresh."""
+    if not (out / "checkpoint.pt").is_file():
+        return False
+    if not config.differences(read_json(out / "config.json")):
+        return True
     n = 0
     while (dest := out.with_name(f"{out.name}.stale-{n}")).exists():
         n += 1
     out.rename(dest)
-    return dest
+    return False
 
 
 def _star(args: tuple[RunSpec, str, str]) -> dict[str, Any]:
@@ -136,6 +133,20 @@ def locked(path: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def merge_row(
+    path: Path, row: dict[str, Any] | None, build: Callable[[list[dict[str, Any]]], dict[str, Any]]
+) -> dict[str, Any]:
+    """Under the file lock: put ``row`` into the rows of ``path`` as the file is now (replacing its key;
+    other writers' rows kept), write ``build(rows)`` atomically (compact JSON) and return it."""
+    with locked(path):
+        rows = list(load_results(path)["runs"])
+        if row is not None:
+            rows = [r for r in rows if r["key"] != row["key"]] + [row]
+        out = build(rows)
+        atomic_write_json(path, out, indent=None)
+    return out
 
 
 def _same_run(row: dict[str, Any], spec: RunSpec) -> bool:
@@ -177,22 +188,18 @@ def run_experiment(
 
     commit = git_commit()  # the code this invocation runs, taken once at launch (each run row has its own)
 
+    def build(runs: list[dict[str, Any]]) -> dict[str, Any]:
+        ok = [r for r in runs if "error" not in r]  # error rows stay in the file until their run succeeds
+        return {
+            "command": command,
+            "commit": commit,
+            **(extra or {}),
+            "runs": runs,
+            "summary": summarize_fn(ok),
+        }
+
     def write(new_row: dict[str, Any] | None) -> dict[str, Any]:
-        """Merge ``new_row`` into the file as it is now (other writers' rows kept) and rewrite it."""
-        with locked(results_path):
-            runs = list(load_results(results_path)["runs"])  # error rows stay until their run succeeds
-            if new_row is not None:
-                new_row = {**new_row, "command": command}
-                runs = [r for r in runs if r["key"] != new_row["key"]] + [new_row]
-            out = {
-                "command": command,
-                "commit": commit,
-                **(extra or {}),
-                "runs": runs,
-                "summary": summarize_fn([r for r in runs if "error" not in r]),
-            }
-            atomic_write_json(results_path, out, indent=None)  # per-epoch curves of every run: compact
-        return out
+        return merge_row(results_path, None if new_row is None else {**new_row, "command": command}, build)
 
     out = write(None)
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")

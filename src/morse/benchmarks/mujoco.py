@@ -163,11 +163,13 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
     )
     runner = TaskRunner(probe, 32, seed=10_000 + seed)
     runner.evaluate(trainer.learner.act, 320, seed=seed, obs_transform=trainer.learner.transform_obs)
+    runner.close()
     surv = np.array([s[0] for s in stats])
     xf = np.array([s[1] for s in stats])
     a2 = np.array([s[2] for s in stats])
     th = TABLE_THRESHOLDS[env]
     table_success = float(np.mean(surv & (xf > th.x_final) & (a2 <= th.ctrl)))
+    act_dim = int(np.prod(runner.action_space.shape))  # max ||a||^2 with actions in [-1, 1]
     # Keep each table threshold the Oracle already meets in >= 95 % of its surviving episodes; move the
     # others to the 5th (x) / 95th (ctrl) percentile of those episodes.
     x_thr, c_thr = th.x_final, th.ctrl
@@ -188,11 +190,11 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
             "max": float(a2.max()),
         },
         "table": {"x_final": th.x_final, "ctrl": th.ctrl, "oracle_success": table_success},
-        "action_dim_max_sq": int(task.make_env().action_space.shape[0]),
+        "action_dim_max_sq": act_dim,
         "recalibrated": {
             "x_final": x_thr,
             "ctrl": c_thr,
-            "ctrl_vacuous": bool(c_thr >= task.make_env().action_space.shape[0]),
+            "ctrl_vacuous": bool(c_thr >= act_dim),
             "oracle_success": float(np.mean(surv & (xf > x_thr) & (a2 <= c_thr))),
         },
     }

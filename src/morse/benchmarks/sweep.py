@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from morse.benchmarks.experiment import config_matches, curve_rows, load_results, locked, set_aside
+from morse.benchmarks.experiment import curve_rows, load_results, merge_row, resumable
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_json, atomic_write_text, git_commit, read_json
 from morse.utils.stats import summarize
@@ -113,11 +113,7 @@ def run_sweep(args: dict[str, Any], seed: int) -> dict[str, Any]:
         weights = {n: float(trial.params[n]) for n in task.weight_names}
         cfg = _trial_config(args, seed, weights)
         out = root / f"trial{len(done)}"
-        resume = (out / "checkpoint.pt").is_file()
-        if resume and not config_matches(out, cfg):
-            set_aside(out)
-            resume = False
-        res = run_training(cfg, out, resume=resume, progress=False)
+        res = run_training(cfg, out, resume=resumable(out, cfg), progress=False)
         study.tell(trial, res.success_rate)
         done.append(
             {
@@ -182,18 +178,14 @@ def run(ns: argparse.Namespace) -> int:
     with ctx.Pool(max(1, min(ns.workers, len(todo) or 1)), maxtasksperchild=1) as pool:
         for row in pool.imap_unordered(_star, [(args, s, commit) for s in todo]):
             row["settings"] = {k: args[k] for k in keep}
-            with locked(path):
-                data = load_results(path)
-                runs = [r for r in data["runs"] if r["key"] != row["key"]] + [row]
-                atomic_write_json(path, _results(runs, args), indent=None)
+            merge_row(path, row, lambda runs: _results(runs, args))
             hit = row["steps_to_target"]
             print(f"{row['key']}: best success {row['best_success']:.2f}, steps to target {hit}")
-    data = load_results(path)
-    if not data["runs"]:
+    if not load_results(path)["runs"]:
         return 0
-    atomic_write_json(path, _results(data["runs"], args), indent=None)
+    data = merge_row(path, None, lambda runs: _results(runs, args))
     compare = Path(ns.compare)
-    write_report(read_json(path), out, load_results(compare)["runs"] if compare.is_file() else [])
+    write_report(data, out, load_results(compare)["runs"] if compare.is_file() else [])
     print((out / "table.md").read_text())
     return 0
 

@@ -70,10 +70,10 @@ def _check_same_config(run: RunDir, config: TrainConfig) -> None:
     """Resuming under another configuration would mix two runs: refuse, naming the fields that differ."""
     if not run.config_file.is_file():
         return
-    saved = TrainConfig.identity(run.read_config())
-    now = TrainConfig.identity(config.to_dict())
-    diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+    saved = run.read_config()
+    diff = config.differences(saved)
     if diff:
+        now = config.to_dict()
         details = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in diff)
         raise ValueError(f"cannot resume {run.path}: it was started with another config ({details})")
 

@@ -200,6 +200,11 @@ class TrainConfig:
         full = json.loads(json.dumps(cls.from_dict({k: v for k, v in d.items() if k != "commit"}).to_dict()))
         return {k: v for k, v in full.items() if k not in cls.EXECUTION_ONLY}
 
+    def differences(self, saved: dict[str, Any]) -> list[str]:
+        """Fields (by :meth:`identity`) in which the saved config ``saved`` differs from this one."""
+        a, b = TrainConfig.identity(saved), TrainConfig.identity(self.to_dict())
+        return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+
     @classmethod
     def parse_overrides(cls, items: list[str]) -> dict[str, Any]:
         """``["key=value", ...]`` (values JSON where they parse, else strings) -> ``{key: value}``.
