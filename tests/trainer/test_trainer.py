@@ -148,3 +148,17 @@ def test_no_wait_skips_the_inner_convergence_gate():
     plain = [r["event"] for r in train("cartpole-mo", method="morse-no-wait", **kw).history]
     assert "wait" in waits  # the gate postpones checks while the policy is still learning
     assert "wait" not in plain and any(e in ("jump", "return") for e in plain)
+
+
+def test_gate_never_waits_for_weights_that_have_not_succeeded():
+    """P = 0 since the jump: the check goes ahead (and jumps), however fast the shaped return grows."""
+    hopeless = bandit_task(success=lambda ep: False)
+    kw = dict(total_steps=64 * 24, seed=0, eval_episodes=1, explore_every=2, inner_patience=10)
+    waited = [r["event"] for r in train(hopeless, method="morse", **kw).history]
+    events = [r["event"] for r in train(hopeless, method="morse", wait_needs_success=True, **kw).history]
+    assert "wait" in waited  # without the option the gate waits: the shaped return still grows
+    assert "wait" not in events and events.count("jump") >= 5
+    kw = dict(total_steps=40_000, seed=0, eval_episodes=1, explore_every=10, wait_needs_success=True)
+    hist = train("cartpole-mo", method="morse", **kw).history
+    assert any(r["event"] == "wait" for r in hist)
+    assert all(r["perf"] > 0 for r in hist if r["event"] == "wait")

@@ -134,6 +134,9 @@ def mujoco_task(name: str, level: str = "easy", thresholds: Thresholds | None = 
             "n_steps": 512,
             "grad_every": hp["grad_every"],
             "explore_every": hp["explore_every"],
+            # Under the Oracle's weights success shows within 5 of a 10-epoch window (Hopper), so the
+            # ``morse`` gate only waits for weights with P > 0 (see Trainer._inner_still_improving).
+            "wait_needs_success": True,
             "episode_steps": EPISODE_STEPS,
             "total_steps": 1_000_000,
             "ppo_config": {"n_epochs": hp["n_epochs"]},

@@ -102,6 +102,8 @@ class TrainConfig:
         inner_converge_tol: ``morse`` only: postpone a check while the shaped episode return still grows by
             more than this (relative) from one check window to the next (the policy has not converged).
         inner_patience: ``morse`` only: postpone at most this many windows after a jump.
+        wait_needs_success: ``morse`` only: postpone only while some episode since the jump succeeded
+            (``P > 0``); for tasks where good weights show success within one check window (MuJoCo).
         perf_episodes: P is the success rate over this many most recent episodes (since the last jump).
         eval_episodes: Episodes of the final evaluation (>= 100 for reported numbers; 0 skips it, e.g. for
             benchmarks that score returns, and reports NaN).
@@ -139,6 +141,7 @@ class TrainConfig:
     alpha: float = 0.05
     inner_converge_tol: float = 0.05
     inner_patience: int = 4
+    wait_needs_success: bool = False
     perf_episodes: int = 50
     eval_episodes: int = 100
     checkpoint_every: int = 10

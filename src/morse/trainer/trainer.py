@@ -214,11 +214,19 @@ class Trainer:
         the previous check with those of the window before; while it still grows by more than
         ``inner_converge_tol`` (relative), or fewer than two windows passed since the last jump, the check is
         postponed, for at most ``inner_patience`` windows after a jump.
+
+        With ``wait_needs_success`` (the MuJoCo tasks' default) only weights that have shown some success
+        are waited for: at ``P = 0`` the check goes ahead. That suits tasks where a policy under good weights
+        succeeds within one check window: on Hopper-hard (1M steps, seeds 0-2) none of the 23 checks the
+        gate postponed at ``P = 0`` saw success above 0.03 in the next window, while 6 of the 7 postponed at
+        ``P > 0`` reached 0.85 or more (the Oracle succeeds after 4-5 of its 10-epoch window). On CartPole
+        with REINFORCE success comes late, and waiting at ``P = 0`` often paid off (e.g. 0 -> 0.45).
         """
         if (
             self.spec.explorer != "morse"
             or not self.spec.wait
             or self.since_jump > self.cfg.inner_patience * self.cfg.explore_every
+            or (self.cfg.wait_needs_success and not (self.perf() or 0.0) > 0.0)
         ):
             return False
         if not self.win_prev or not self.win_cur:
