@@ -154,7 +154,7 @@ class Explorer:
                 self.ref_perf = self.best.f
                 return Decision("return")
             return Decision("stay")
-        hx = np.asarray(self.history_x).reshape(len(self.history_x), -1)
+        hx = np.asarray(self.history_x, dtype=np.float64).reshape(len(self.history_x), self.sampler.dim)
         cand = self.sampler.propose(hx, np.asarray(self.history_f), self.rng)
         self.n_jumps += 1
         if cfg.rebase_after_jump:

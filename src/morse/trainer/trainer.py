@@ -253,7 +253,9 @@ class Trainer:
         self.recent.extend(r.success for r in records)
         perf = self.perf()
         event = None
-        if self.explorer is not None and perf is not None and len(self.recent) >= min(cfg.perf_episodes, 10):
+        # P is judged (recorded, and checked below) only once enough episodes finished since the last jump.
+        judged = perf is not None and len(self.recent) >= min(cfg.perf_episodes, 10)
+        if self.explorer is not None and judged:
             if self.explorer.record(self.weights.constant(), perf):
                 self.best_state = self._snapshot()
         hyper_norm = None
@@ -267,7 +269,7 @@ class Trainer:
             [float(r.success), *(r.term_sums[n] for n in self.task.term_names)] for r in records
         )
         self.since_jump += 1
-        if self.explorer is not None and (e + 1) % cfg.explore_every == 0 and perf is not None:
+        if self.explorer is not None and (e + 1) % cfg.explore_every == 0 and judged:
             if self._inner_still_improving():
                 event = "wait"
                 decision = None
