@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import torch
 from torch import nn
 from torch.distributions import Categorical, Distribution, Normal
 from torch.func import functional_call
+
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
 def mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...], act: type[nn.Module] = nn.Tanh) -> nn.Sequential:
@@ -52,8 +56,22 @@ class Actor(nn.Module):
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``log pi(a | s)``, shape ``obs.shape[:-1]``."""
-        lp = self.dist(obs).log_prob(actions)
-        return lp if self.discrete else lp.sum(-1)
+        return self.log_prob_entropy(obs, actions)[0]
+
+    def log_prob_entropy(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``log pi(a | s)`` and the policy's entropy at ``s``, both of shape ``obs.shape[:-1]``.
+
+        The Gaussian case is written out (no Distribution object: this runs once per PPO minibatch).
+        """
+        out = self.net(obs)
+        if self.discrete:
+            d = Categorical(logits=out, validate_args=False)
+            return d.log_prob(actions), d.entropy()
+        log_std = self.log_std
+        z = (actions - out) * torch.exp(-log_std)
+        logp = -0.5 * (z * z).sum(-1) - log_std.sum() - out.shape[-1] * _HALF_LOG_2PI
+        entropy = (log_std.sum() + out.shape[-1] * (0.5 + _HALF_LOG_2PI)).expand(logp.shape)
+        return logp, entropy
 
     @torch.no_grad()
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -62,6 +62,9 @@ class PPOConfig:
     log_std_init: float = 0.0
 
 
+_STAT_NAMES = ("pg_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+
+
 class PPO(SurrogateObjectives):
     """The PPO learner (implements :class:`morse.inner.base.Learner`)."""
 
@@ -86,7 +89,8 @@ class PPO(SurrogateObjectives):
 
     def _make_optimizer(self) -> None:
         params = list(self.actor.parameters()) + list(self.critic.parameters())
-        self.opt = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5)
+        # fused: one kernel for all parameters (same Adam; on CPU ~10 % of an update's time saved).
+        self.opt = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5, fused=True)
 
     def transform_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
         """Policy-space observations (normalised); ``update`` folds them into the running statistics."""
@@ -111,22 +115,13 @@ class PPO(SurrogateObjectives):
         returns = batch.returns.reshape(n, self.k)
         old_values = batch.values.reshape(n, self.k)
         params = list(self.actor.parameters()) + list(self.critic.parameters())
-        stats: dict[str, list[float]] = {
-            "pg_loss": [],
-            "value_loss": [],
-            "entropy": [],
-            "approx_kl": [],
-            "clip_fraction": [],
-        }
+        # Per-minibatch statistics stay tensors until the end (one conversion, not five per minibatch).
+        stats: list[torch.Tensor] = []
         for _ in range(cfg.n_epochs):
             perm = torch.randperm(n, generator=self.gen)
             for start in range(0, n, cfg.batch_size):
                 idx = perm[start : start + cfg.batch_size]
-                dist = self.actor.dist(obs[idx])
-                logp = dist.log_prob(actions[idx])
-                entropy = dist.entropy()
-                if not self.actor.discrete:
-                    logp, entropy = logp.sum(-1), entropy.sum(-1)
+                logp, entropy = self.actor.log_prob_entropy(obs[idx], actions[idx])
                 log_ratio = logp - old_logp[idx]
                 ratio = log_ratio.exp()
                 adv = adv_all[idx]
@@ -147,15 +142,22 @@ class PPO(SurrogateObjectives):
                 loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * ent
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
-                nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
                 self.opt.step()
                 with torch.no_grad():
-                    stats["pg_loss"].append(float(pg_loss))
-                    stats["value_loss"].append(float(v_loss))
-                    stats["entropy"].append(float(ent))
-                    stats["approx_kl"].append(float(((ratio - 1) - log_ratio).mean()))
-                    stats["clip_fraction"].append(float(((ratio - 1).abs() > cfg.clip_range).float().mean()))
-        return {f"train/{k}": float(np.mean(v)) for k, v in stats.items()}
+                    stats.append(
+                        torch.stack(
+                            [
+                                pg_loss,
+                                v_loss,
+                                ent,
+                                ((ratio - 1) - log_ratio).mean(),
+                                ((ratio - 1).abs() > cfg.clip_range).float().mean(),
+                            ]
+                        ).detach()
+                    )
+        means = torch.stack(stats).double().mean(0).tolist()
+        return {f"train/{k}": v for k, v in zip(_STAT_NAMES, means, strict=True)}
 
     def reset_policy(self) -> None:
         orthogonal_init(self.actor.net, 0.01)

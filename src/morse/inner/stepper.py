@@ -17,7 +17,9 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
+from morse.envs.batched_mujoco import batched_or_none
 from morse.tasks.task import TaskError
 
 StepResult = tuple[Any, float, bool, bool, dict]
@@ -39,13 +41,18 @@ def _step_all(envs: Sequence[gym.Env], actions: Sequence[Any], first: int, name:
 class LocalEnvs:
     """Every env in this process.
 
+    Gymnasium's v5 Hopper / Walker2d / HalfCheetah are stepped together by
+    :class:`morse.envs.batched_mujoco.BatchedLocomotion` (bit-identical results, less Python per step)
+    unless ``batch=False``; any other env is stepped one by one.
+
     Args:
         make_env: Builds one env.
         n_envs: How many.
         name: Task name, for error messages.
+        batch: Allow the batched MuJoCo path where it applies.
     """
 
-    def __init__(self, make_env: Callable[[], gym.Env], n_envs: int, name: str) -> None:
+    def __init__(self, make_env: Callable[[], gym.Env], n_envs: int, name: str, batch: bool = True) -> None:
         self.name = name
         try:
             self.envs = [make_env() for _ in range(n_envs)]
@@ -54,12 +61,23 @@ class LocalEnvs:
         self.n_envs = n_envs
         self.observation_space = self.envs[0].observation_space
         self.action_space = self.envs[0].action_space
+        self.batched = batched_or_none(self.envs) if batch else None
 
     def step(self, actions: Sequence[Any]) -> list[StepResult]:
         """``env_i.step(actions[i])`` for every env, in index order."""
-        return _step_all(self.envs, actions, 0, self.name)
+        if self.batched is None:
+            return _step_all(self.envs, actions, 0, self.name)
+        try:
+            return self.batched.step(np.asarray(actions))
+        except Exception as exc:
+            raise TaskError(
+                f"task {self.name!r}: batched step of envs 0..{self.n_envs - 1} raised "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
 
     def reset(self, i: int, seed: int | None = None) -> tuple[Any, dict]:
+        if self.batched is not None:
+            return self.batched.reset(i, seed)
         return self.envs[i].reset(seed=seed)
 
     def close(self) -> None:
@@ -115,7 +133,7 @@ class SplitEnvs(LocalEnvs):
         if "fork" not in mp.get_all_start_methods():
             raise ValueError("env_workers=1 needs the 'fork' start method (Linux); use env_workers=0")
         self.n_local = n_envs // 2
-        super().__init__(make_env, self.n_local, name)
+        super().__init__(make_env, self.n_local, name, batch=False)
         self.n_envs = n_envs
         self._conn, child = mp.get_context("fork").Pipe()
         self._proc = mp.get_context("fork").Process(
