@@ -38,7 +38,11 @@ def _kind(env: gym.Env) -> str | None:
 
 
 def _max_steps(env: gym.Env) -> int | None:
-    """The TimeLimit's limit, or False-y ``None`` when there is none; raises on a wrapper we do not know."""
+    """The TimeLimit's limit (None without one).
+
+    Raises:
+        LookupError: A wrapper other than TimeLimit / OrderEnforcing / PassiveEnvChecker (named).
+    """
     limit = None
     e = env
     while isinstance(e, gym.Wrapper):
@@ -77,6 +81,9 @@ class BatchedLocomotion:
     """
 
     def __init__(self, envs: list[gym.Env], kind: str, max_episode_steps: int | None) -> None:
+        import mujoco  # present: the envs are MuJoCo envs
+
+        self._mj = mujoco
         self.envs, self.kind, self.max_steps = envs, kind, max_episode_steps
         self.raw = [e.unwrapped for e in envs]
         u = self.raw[0]
@@ -120,47 +127,36 @@ class BatchedLocomotion:
         nu = self.models[0].nu
         if a.shape != (len(self.envs), nu):
             raise ValueError(f"actions must have shape {(len(self.envs), nu)}, got {a.shape}")
-        import mujoco
-
         x_before = np.array([d.qpos[0] for d in self.datas])
         for m, d, ai in zip(self.models, self.datas, a, strict=True):
             d.ctrl[:] = ai
-            mujoco.mj_step(m, d, nstep=self.frame_skip)
-            mujoco.mj_rnePostConstraint(m, d)
+            self._mj.mj_step(m, d, nstep=self.frame_skip)
+            self._mj.mj_rnePostConstraint(m, d)
         qpos = np.stack([d.qpos for d in self.datas])
         qvel = np.stack([d.qvel for d in self.datas])
         x_after = qpos[:, 0]
         x_vel = (x_after - x_before) / self.dt
-        vel = qvel if self.kind == "halfcheetah" else np.clip(qvel, -10, 10)
+        cheetah = self.kind == "halfcheetah"
+        vel = qvel if cheetah else np.clip(qvel, -10, 10)
         obs = np.concatenate([qpos[:, 1:] if self.exclude_x else qpos, vel], axis=1)
         forward = self.forward_w * x_vel
         ctrl = [self.ctrl_w * s for s in np.sum(np.square(a), axis=1)]  # float32 scalars, as the env's
         self.elapsed += 1
         trunc = self.elapsed >= self.max_steps if self.max_steps is not None else np.zeros(len(a), bool)
+        if not cheetah:
+            healthy = self._healthy(qpos, qvel)
+            z_dist = qpos[:, 1] - self.init_z
         out: list[StepResult] = []
-        if self.kind == "halfcheetah":
-            for i in range(len(a)):
-                info = {
-                    "x_position": x_after[i],
-                    "x_velocity": x_vel[i],
-                    "reward_forward": forward[i],
-                    "reward_ctrl": -ctrl[i],
-                }
-                out.append((obs[i], forward[i] - ctrl[i], False, bool(trunc[i]), info))
-            return out
-        healthy = self._healthy(qpos, qvel)
-        z_dist = qpos[:, 1] - self.init_z
         for i in range(len(a)):
+            info = {"x_position": x_after[i], "x_velocity": x_vel[i], "reward_forward": forward[i]}
+            info["reward_ctrl"] = -ctrl[i]
+            if cheetah:
+                out.append((obs[i], forward[i] - ctrl[i], False, bool(trunc[i]), info))
+                continue
             h = bool(healthy[i])
             survive = h * self.healthy_reward
-            info = {
-                "x_position": x_after[i],
-                "z_distance_from_origin": z_dist[i],
-                "x_velocity": x_vel[i],
-                "reward_forward": forward[i],
-                "reward_ctrl": -ctrl[i],
-                "reward_survive": survive,
-            }
+            info["z_distance_from_origin"] = z_dist[i]
+            info["reward_survive"] = survive
             term = (not h) and self.terminate
             out.append((obs[i], forward[i] + survive - ctrl[i], term, bool(trunc[i]), info))
         return out

@@ -89,7 +89,7 @@ class PPO(SurrogateObjectives):
 
     def _make_optimizer(self) -> None:
         params = list(self.actor.parameters()) + list(self.critic.parameters())
-        # fused: one kernel for all parameters (same Adam; on CPU ~10 % of an update's time saved).
+        # fused: one kernel for all parameters (the same Adam, fewer Python-level ops per step).
         self.opt = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5, fused=True)
 
     def transform_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:

@@ -19,10 +19,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from morse.envs.batched_mujoco import batched_or_none
+from morse.envs.batched_mujoco import StepResult, batched_or_none
 from morse.tasks.task import TaskError
-
-StepResult = tuple[Any, float, bool, bool, dict]
 
 
 def _step_all(envs: Sequence[gym.Env], actions: Sequence[Any], first: int, name: str) -> list[StepResult]:

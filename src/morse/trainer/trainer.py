@@ -226,7 +226,7 @@ class Trainer:
             self.spec.explorer != "morse"
             or not self.spec.wait
             or self.since_jump > self.cfg.inner_patience * self.cfg.explore_every
-            or (self.cfg.wait_needs_success and not (self.perf() or 0.0) > 0.0)
+            or (self.cfg.wait_needs_success and (self.perf() or 0.0) <= 0.0)
         ):
             return False
         if not self.win_prev or not self.win_cur:
