@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from morse.benchmarks.experiment import summarize_by
@@ -10,7 +12,7 @@ from morse.benchmarks.mujoco import write_report
 
 def _run(method, seed, rng, jump_at=None):
     curve, w = [], rng.uniform(-1, 1, 4)
-    for e in range(12):
+    for e in range(24):
         if e == jump_at:
             w = rng.uniform(-1, 1, 4)
         w = np.clip(w + rng.normal(0, 0.05, 4), -1, 1)
@@ -36,7 +38,9 @@ def _run(method, seed, rng, jump_at=None):
 
 def test_report_writes_table_and_figures(tmp_path):
     rng = np.random.default_rng(0)
-    runs = [_run("MORSE", s, rng, jump_at=5) for s in range(2)] + [_run("Gradient", s, rng) for s in range(2)]
+    runs = [_run("MORSE", s, rng, jump_at=11) for s in range(2)] + [
+        _run("Gradient", s, rng) for s in range(2)
+    ]
     data = {
         "command": "test",
         "commit": "abc",
@@ -46,5 +50,8 @@ def test_report_writes_table_and_figures(tmp_path):
     write_report(data, tmp_path)
     table = (tmp_path / "table.md").read_text()
     assert "| hopper | hard | MORSE |" in table and "| hopper | hard | Gradient |" in table
+    landing = json.loads((tmp_path / "landing.json").read_text())["groups"]
+    assert [g["method"] for g in landing] == ["MORSE"]  # Gradient never jumps: no landing row
+    assert "| hopper | hard | MORSE | " in table.split("Landing:")[1]
     for name in ("success_hopper_hard.png", "weights_pca_hopper_hard.png", "landscape_hopper_hard.png"):
         assert (tmp_path / name).stat().st_size > 1000, name

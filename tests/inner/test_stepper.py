@@ -34,6 +34,33 @@ def test_split_steps_like_local():
         split.close()
 
 
+def test_split_mujoco_batches_both_halves_and_matches_one_by_one_stepping():
+    make = lambda: gym.make("Hopper-v5", max_episode_steps=25)  # noqa: E731
+    plain, split = LocalEnvs(make, 4, "hop", batch=False), SplitEnvs(make, 4, "hop")
+    try:
+        assert plain.batched is None and split.batched is not None  # the local half is batched
+        for i in range(4):
+            np.testing.assert_array_equal(plain.reset(i, seed=i)[0], split.reset(i, seed=i)[0])
+        rng = np.random.default_rng(1)
+        ends = 0
+        for _ in range(60):
+            acts = rng.uniform(-1, 1, (4, 3))
+            a, b = plain.step(acts), split.step(acts)
+            for (o1, r1, t1, u1, i1), (o2, r2, t2, u2, i2) in zip(a, b, strict=True):
+                np.testing.assert_array_equal(o1, o2)
+                assert (r1, t1, u1) == (r2, t2, u2)
+                assert i1["x_position"] == i2["x_position"]
+            for i, res in enumerate(a):
+                if res[2] or res[3]:
+                    ends += 1
+                    plain.reset(i)
+                    split.reset(i)
+        assert ends >= 4  # falls or time-limit ends on both halves were exercised
+    finally:
+        plain.close()
+        split.close()
+
+
 def test_training_is_identical_with_an_env_worker():
     kw = dict(method="morse", total_steps=3_000, seed=3, eval_episodes=5, n_envs=4, explore_every=2)
     a = train("cartpole-mo", env_workers=0, **kw)

@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment, summarize_by
+from morse.benchmarks.landing import landing_stats, landing_table
 from morse.trainer.config import TrainConfig
-from morse.utils.io import atomic_write_text
+from morse.utils.io import atomic_write_json, atomic_write_text, git_commit
 
 LABELS = {
     "Oracle": "oracle",
@@ -204,8 +205,6 @@ def calibrate(args: argparse.Namespace) -> int:
     """Train the Oracle on each env and measure its success under the table's and recalibrated thresholds."""
     import multiprocessing as mp
 
-    from morse.utils.io import atomic_write_json, git_commit
-
     out = Path(args.out) / "calibration.json"
     ctx = mp.get_context("fork")
     with ctx.Pool(args.workers, maxtasksperchild=1) as pool:
@@ -255,7 +254,10 @@ def write_report(data: dict[str, Any], out: Path) -> None:
             f"| {r['env']} | {r['level']} | {r['method']} | {r['mean']:.3f} | "
             f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] | {r['std']:.3f} | {r['n']} | {over_s} | {commits} |"
         )
+    landing = landing_stats(runs)
+    lines += landing_table(landing)
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
+    atomic_write_json(out / "landing.json", {"commit": git_commit(), "groups": landing})
     try:
         _plot_curves(data, out)
         _plot_weights(data, out)

@@ -48,10 +48,13 @@ class LocalEnvs:
         n_envs: How many.
         name: Task name, for error messages.
         batch: Allow the batched MuJoCo path where it applies.
+        first: Global index of env 0 (a worker's share of a split set), for error messages.
     """
 
-    def __init__(self, make_env: Callable[[], gym.Env], n_envs: int, name: str, batch: bool = True) -> None:
-        self.name = name
+    def __init__(
+        self, make_env: Callable[[], gym.Env], n_envs: int, name: str, batch: bool = True, first: int = 0
+    ) -> None:
+        self.name, self.first = name, first
         try:
             self.envs = [make_env() for _ in range(n_envs)]
         except Exception as exc:
@@ -64,12 +67,13 @@ class LocalEnvs:
     def step(self, actions: Sequence[Any]) -> list[StepResult]:
         """``env_i.step(actions[i])`` for every env, in index order."""
         if self.batched is None:
-            return _step_all(self.envs, actions, 0, self.name)
+            return _step_all(self.envs, actions, self.first, self.name)
         try:
             return self.batched.step(np.asarray(actions))
         except Exception as exc:
+            last = self.first + len(self.envs) - 1
             raise TaskError(
-                f"task {self.name!r}: batched step of envs 0..{self.n_envs - 1} raised "
+                f"task {self.name!r}: batched step of envs {self.first}..{last} raised "
                 f"{type(exc).__name__}: {exc}"
             ) from exc
 
@@ -85,18 +89,18 @@ class LocalEnvs:
 
 def _worker(conn: Connection, make_env: Callable[[], gym.Env], n_envs: int, first: int, name: str) -> None:
     """Serve ``step`` / ``reset`` / ``close`` for envs ``[first, first + n_envs)``; errors are sent back."""
-    envs: list[gym.Env] = []
+    envs: LocalEnvs | None = None
     try:
-        envs = [make_env() for _ in range(n_envs)]
+        envs = LocalEnvs(make_env, n_envs, name, first=first)
         conn.send(("ok", None))
         while True:
             cmd, arg = conn.recv()
             try:
                 if cmd == "step":
-                    conn.send(("ok", _step_all(envs, arg, first, name)))
+                    conn.send(("ok", envs.step(arg)))
                 elif cmd == "reset":
                     j, seed = arg
-                    conn.send(("ok", envs[j].reset(seed=seed)))
+                    conn.send(("ok", envs.reset(j, seed)))
                 else:
                     break
             except TaskError as exc:
@@ -108,8 +112,8 @@ def _worker(conn: Connection, make_env: Callable[[], gym.Env], n_envs: int, firs
     except Exception as exc:
         conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"))
     finally:
-        for env in envs:
-            env.close()
+        if envs is not None:
+            envs.close()
         conn.close()
 
 
@@ -131,7 +135,7 @@ class SplitEnvs(LocalEnvs):
         if "fork" not in mp.get_all_start_methods():
             raise ValueError("env_workers=1 needs the 'fork' start method (Linux); use env_workers=0")
         self.n_local = n_envs // 2
-        super().__init__(make_env, self.n_local, name, batch=False)
+        super().__init__(make_env, self.n_local, name)
         self.n_envs = n_envs
         self._conn, child = mp.get_context("fork").Pipe()
         self._proc = mp.get_context("fork").Process(
@@ -151,9 +155,9 @@ class SplitEnvs(LocalEnvs):
         return payload
 
     def step(self, actions: Sequence[Any]) -> list[StepResult]:
-        self._conn.send(("step", list(actions[self.n_local :])))
+        self._conn.send(("step", np.asarray(actions[self.n_local :])))
         try:
-            local = _step_all(self.envs, actions[: self.n_local], 0, self.name)
+            local = super().step(actions[: self.n_local])
         except TaskError:
             self._conn.recv()  # the worker's answer to this step: keep the pipe in step
             raise
@@ -161,7 +165,7 @@ class SplitEnvs(LocalEnvs):
 
     def reset(self, i: int, seed: int | None = None) -> tuple[Any, dict]:
         if i < self.n_local:
-            return self.envs[i].reset(seed=seed)
+            return super().reset(i, seed)
         self._conn.send(("reset", (i - self.n_local, seed)))
         return self._recv(f"resetting env {i}")
 
