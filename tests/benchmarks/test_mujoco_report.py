@@ -55,3 +55,23 @@ def test_report_writes_table_and_figures(tmp_path):
     assert "| hopper | hard | MORSE | " in table.split("Landing:")[1]
     for name in ("success_hopper_hard.png", "weights_pca_hopper_hard.png", "landscape_hopper_hard.png"):
         assert (tmp_path / name).stat().st_size > 1000, name
+
+
+def test_report_only_rewrites_from_results_and_names_a_missing_file(tmp_path, capsys):
+    from morse.cli import main
+    from morse.utils.io import atomic_write_json
+
+    rng = np.random.default_rng(1)
+    runs = [_run("MORSE", s, rng, jump_at=11) for s in range(2)]
+    data = {
+        "command": "t",
+        "commit": "abc",
+        "runs": runs,
+        "summary": summarize_by(["env", "level", "method"])(runs),
+    }
+    atomic_write_json(tmp_path / "results.json", data)
+    assert main(["experiment", "mujoco", "--report-only", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "landing.json").is_file() and "| hopper | hard | MORSE |" in capsys.readouterr().out
+    missing = tmp_path / "nothing"
+    assert main(["experiment", "mujoco", "--report-only", "--out", str(missing)]) == 2
+    assert str(missing / "results.json") in capsys.readouterr().err

@@ -60,12 +60,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="train the Oracle per env and check/recalibrate the success thresholds (App. A.2)",
     )
     p.add_argument("--calibration-steps", type=int, default=1_000_000)
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: rewrite table.md, landing.json and the figures from OUT/results.json",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-
     if args.calibrate:
         return calibrate(args)
+    if args.report_only:
+        report_only(args.out)
+        print((Path(args.out) / "table.md").read_text())
+        return 0
     overrides = TrainConfig.parse_overrides(args.set)
     specs: dict[str, RunSpec] = {}
     aliases: dict[str, tuple[str, dict[str, Any]]] = {}
@@ -298,5 +306,8 @@ def _plot_weights(data: dict[str, Any], out: Path) -> None:
 
 
 def report_only(out: str | Path) -> None:
+    """Rewrite the report of ``out/results.json`` (which must exist) without running anything."""
     out = Path(out)
+    if not (out / "results.json").is_file():
+        raise FileNotFoundError(f"--report-only: no results file {out / 'results.json'}")
     write_report(load_results(out / "results.json"), out)
