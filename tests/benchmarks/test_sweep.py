@@ -75,3 +75,37 @@ def test_cli_writes_results_and_table(tmp_path):
     assert "Optuna TPE" in table and "| hopper | hard | 2 | 80 |" in table
     # A second call finds the sweep finished and runs nothing.
     assert main(argv) == 0
+
+
+def test_comparison_keeps_budgets_apart():
+    from morse.benchmarks.sweep import LABEL, _comparison
+
+    data = {"target": 0.8, "runs": [{"env": "hopper", "level": "hard", "steps_to_target": 300}]}
+
+    def row(seed, steps, curve):
+        return {
+            "env": "hopper",
+            "level": "hard",
+            "method": "MORSE",
+            "seed": seed,
+            "env_steps": steps,
+            "curve": curve,
+        }
+
+    others = [
+        row(0, 1_000_000, [[500_000, 0.1], [1_000_000, 0.5]]),
+        row(0, 2_000_000, [[500_000, 0.1], [1_500_000, 0.9], [2_000_000, 0.95]]),
+        {
+            "env": "halfcheetah",
+            "level": "hard",
+            "method": "MORSE",
+            "seed": 0,
+            "env_steps": 1,
+            "curve": [[1, 1.0]],
+        },
+    ]
+    lines = _comparison(data, others)
+    assert f"| hopper | hard | {LABEL} | 1/1 | 300 |" in lines
+    assert "| hopper | hard | MORSE, 1.0M steps | 0/1 | - |" in lines
+    assert "| hopper | hard | MORSE, 2.0M steps | 1/1 | 1,500,000 |" in lines
+    assert not any("halfcheetah" in line for line in lines)

@@ -44,8 +44,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig overrides")
     p.add_argument(
         "--compare",
-        default="results/mujoco/results.json",
-        help="experiment results whose runs (same env and level) the report sets beside the sweep",
+        nargs="+",
+        default=["results/mujoco/results.json"],
+        help="experiment results files whose runs (same env and level) the report sets beside the sweep; "
+        "each method is labelled with its runs' env-step budget",
     )
 
 
@@ -184,8 +186,8 @@ def run(ns: argparse.Namespace) -> int:
     if not load_results(path)["runs"]:
         return 0
     data = merge_row(path, None, lambda runs: _results(runs, args))
-    compare = Path(ns.compare)
-    write_report(data, out, load_results(compare)["runs"] if compare.is_file() else [])
+    others = [r for c in map(Path, ns.compare) if c.is_file() for r in load_results(c)["runs"]]
+    write_report(data, out, others)
     print((out / "table.md").read_text())
     return 0
 
@@ -257,9 +259,12 @@ def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]
         groups: dict[str, list[int | None]] = {
             LABEL: [r["steps_to_target"] for r in data["runs"] if (r["env"], r["level"]) == (env, level)]
         }
-        for r in sorted(others, key=lambda r: (str(r.get("method")), r.get("seed", 0))):
+        for r in sorted(
+            others, key=lambda r: (str(r.get("method")), r.get("env_steps", 0), r.get("seed", 0))
+        ):
             if (r.get("env"), r.get("level")) == (env, level) and "curve" in r:
-                groups.setdefault(r["method"], []).append(first_crossing([r["curve"]], target))
+                label = f"{r['method']}, {r.get('env_steps', r['curve'][-1][0]) / 1e6:.1f}M steps"
+                groups.setdefault(label, []).append(first_crossing([r["curve"]], target))
         for method, hits in groups.items():
             shown = ", ".join(f"{h:,}" if h is not None else "-" for h in hits)
             n_hit = sum(h is not None for h in hits)
