@@ -47,10 +47,12 @@ def test_report_writes_table_and_figures(tmp_path):
         "runs": runs,
         "summary": summarize_by(["env", "level", "method"])(runs),
     }
-    write_report(data, tmp_path)
+    write_report(data, tmp_path, "morse experiment mujoco --report-only")
     table = (tmp_path / "table.md").read_text()
     assert "| hopper | hard | MORSE |" in table and "| hopper | hard | Gradient |" in table
-    landing = json.loads((tmp_path / "landing.json").read_text())["groups"]
+    landing_file = json.loads((tmp_path / "landing.json").read_text())
+    assert landing_file["command"] == "morse experiment mujoco --report-only" and landing_file["commit"]
+    landing = landing_file["groups"]
     assert [g["method"] for g in landing] == ["MORSE"]  # Gradient never jumps: no landing row
     assert "| hopper | hard | MORSE | " in table.split("Landing:")[1]
     for name in ("success_hopper_hard.png", "weights_pca_hopper_hard.png", "landscape_hopper_hard.png"):

@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     if args.calibrate:
         return calibrate(args)
     if args.report_only:
-        report_only(args.out)
+        report_only(args.out, "morse experiment mujoco " + shlex.join(sys.argv[3:]))
         print((Path(args.out) / "table.md").read_text())
         return 0
     overrides = TrainConfig.parse_overrides(args.set)
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         summarize_fn=summarize_by(["env", "level", "method"]),
         aliases=aliases,
     )
-    write_report(data, out)
+    write_report(data, out, command)
     print((out / "table.md").read_text())
     return 0
 
@@ -235,9 +235,10 @@ def calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_report(data: dict[str, Any], out: Path) -> None:
-    """``table.md`` (one row per env/level/method, with the commits and config overrides of its runs) and
-    the figures."""
+def write_report(data: dict[str, Any], out: Path, command: str) -> None:
+    """``table.md`` (one row per env/level/method, with the commits and config overrides of its runs),
+    ``landing.json`` (recording ``command``, the command that wrote the report, and the commit) and the
+    figures."""
     runs = [r for r in data["runs"] if "error" not in r]
     old = "(rows from before per-row commands: see this file's git history)"
     commands = sorted({r.get("command", old) for r in runs}) or [data["command"]]
@@ -265,7 +266,7 @@ def write_report(data: dict[str, Any], out: Path) -> None:
     landing = landing_stats(runs)
     lines += landing_table(landing)
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
-    atomic_write_json(out / "landing.json", {"commit": git_commit(), "groups": landing})
+    atomic_write_json(out / "landing.json", {"command": command, "commit": git_commit(), "groups": landing})
     try:
         _plot_curves(data, out)
         _plot_weights(data, out)
@@ -305,9 +306,9 @@ def _plot_weights(data: dict[str, Any], out: Path) -> None:
         )
 
 
-def report_only(out: str | Path) -> None:
+def report_only(out: str | Path, command: str) -> None:
     """Rewrite the report of ``out/results.json`` (which must exist) without running anything."""
     out = Path(out)
     if not (out / "results.json").is_file():
         raise FileNotFoundError(f"--report-only: no results file {out / 'results.json'}")
-    write_report(load_results(out / "results.json"), out)
+    write_report(load_results(out / "results.json"), out, command)
