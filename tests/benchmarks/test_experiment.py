@@ -29,6 +29,7 @@ def test_skips_finished_and_reruns_changed_overrides(tmp_path):
     run_experiment([_spec("a", 0)], res, tmp_path / "runs", "cmd1", workers=1, log=lambda m: None)
     first = json.loads(res.read_text())["runs"][0]
     assert first["command"] == "cmd1" and first["overrides"] == {}
+    assert first["outer_s"] == 0.0 < first["epoch_s"]  # constant weights: no outer-loop time
 
     msgs: list[str] = []
     run_experiment([_spec("a", 0)], res, tmp_path / "runs", "cmd2", workers=1, log=msgs.append)

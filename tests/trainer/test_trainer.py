@@ -46,6 +46,15 @@ def test_morse_explores_and_returns(bandit):
     assert res.best_weights is not None and set(res.best_weights) == {"task", "a", "b"}
 
 
+def test_epoch_rows_time_the_outer_loop(bandit):
+    const = train(bandit, method="constant", total_steps=1_600, seed=0, init_weights=WRONG)
+    assert all(r["outer_s"] == 0.0 for r in const.history)
+    res = train(bandit, method="morse", total_steps=8_000, seed=0, init_weights=WRONG, explore_every=5)
+    outer_work = [r for r in res.history if r["hypergrad_norm"] is not None or r["event"] == "jump"]
+    assert outer_work and all(r["outer_s"] > 0.0 for r in outer_work)
+    assert all(0.0 <= r["outer_s"] < r["epoch_s"] for r in res.history)
+
+
 def test_same_seed_same_result(bandit):
     a = train(bandit, method="morse-paper", total_steps=3_000, seed=3, explore_every=4)
     b = train(bandit, method="morse-paper", total_steps=3_000, seed=3, explore_every=4)
@@ -73,7 +82,8 @@ def test_resume_is_bit_for_bit(tmp_path, method):
     resumed = run_training(cfg, tmp_path / "cut", task=task, resume=True, progress=False)
     assert resumed.weights == full.weights
     assert resumed.success_rate == full.success_rate
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "epoch_s"} for r in rows]  # noqa: E731
+    timing = ("epoch_s", "outer_s")
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in timing} for r in rows]  # noqa: E731
     assert strip(resumed.history) == strip(full.history)
     lines = (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["epoch"] for x in lines] == list(range(cfg.n_epochs))

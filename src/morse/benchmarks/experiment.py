@@ -98,7 +98,16 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
         "neumann_skips": res.history[-1]["neumann_skips"] if res.history else 0,
         "outer_steps": res.history[-1].get("grad_steps", 0) if res.history else 0,
         "returned_to_best": bool(read_json(out / "summary.json").get("returned_to_best", False)),
+        "epoch_s": _total(res.history, "epoch_s"),
+        "outer_s": _total(res.history, "outer_s"),
     }
+
+
+def _total(history: list[dict[str, Any]], key: str) -> float | None:
+    """Sum of ``key`` over the epoch rows; None if a row lacks it (written by older code, then resumed)."""
+    if not history or any(key not in r for r in history):
+        return None
+    return float(sum(r[key] for r in history))
 
 
 def resumable(out: Path, config: TrainConfig) -> bool:

@@ -236,8 +236,7 @@ def _time_morse(
     try:
         tr.run_epoch()  # warm-up
         t0 = time.perf_counter()
-        for _ in range(epochs):
-            tr.run_epoch()
+        outer = sum(tr.run_epoch()["outer_s"] for _ in range(epochs))
         wall = time.perf_counter() - t0
     finally:
         tr.runner.close()
@@ -247,6 +246,7 @@ def _time_morse(
         "steps_per_s": epochs * cfg.steps_per_epoch / wall,
         "wall_s": wall,
         "epochs": epochs,
+        "outer_s": outer,
         "hyper_steps": tr.log.grad_steps,
         "jumps": tr.log.jumps,
     }
@@ -299,6 +299,10 @@ def run_throughput(args: argparse.Namespace) -> int:
         "speedup_vs_sb3": ratio("morse_ppo_constant", "sb3_ppo"),
         "speedup_vs_sb3_env_worker": ratio("morse_ppo_constant_env_worker", "sb3_ppo"),
         "morse_overhead": ratio("hard_constant", "morse_full") - 1.0,
+        # The same, from within the morse_full rounds: outer-loop time over the rest of the epoch.
+        "morse_overhead_within_run": summarize(
+            [x["outer_s"] / (x["wall_s"] - x["outer_s"]) for x in rounds["morse_full"]]
+        ),
         "load_average_1min_at_end": os.getloadavg()[0],
     }
     atomic_write_json(args.out, body)

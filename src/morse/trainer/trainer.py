@@ -43,6 +43,19 @@ class EpochLog:
     returns: int = 0
 
 
+class _Stopwatch:
+    """Context manager that adds the wall time spent inside it to ``total`` (seconds)."""
+
+    def __init__(self) -> None:
+        self.total = 0.0
+
+    def __enter__(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def __exit__(self, *exc: object) -> None:
+        self.total += time.perf_counter() - self._t0
+
+
 class Trainer:
     """One training run; :func:`morse.train` is the convenient front door.
 
@@ -255,40 +268,43 @@ class Trainer:
         event = None
         # P is judged (recorded, and checked below) only once enough episodes finished since the last jump.
         judged = perf is not None and len(self.recent) >= min(cfg.perf_episodes, 10)
+        outer = _Stopwatch()  # the outer loop's share of this epoch: hypergradient, explorer, jumps
         if self.explorer is not None and judged:
-            if self.explorer.record(self.weights.constant(), perf):
-                self.best_state = self._snapshot()
+            with outer:
+                if self.explorer.record(self.weights.constant(), perf):
+                    self.best_state = self._snapshot()
         hyper_norm = None
         if spec.gradient and e % cfg.grad_every == 0:
-            hyper_norm = self._hyper_step(batch)
-            if spec.random_reset_every and self.log.grad_steps % spec.random_reset_every == 0:
-                self._jump(self.rng.uniform(*self.task.bounds, size=len(self.names)), reset_policy=False)
-                event = "random-reset"
+            with outer:
+                hyper_norm = self._hyper_step(batch)
+                if spec.random_reset_every and self.log.grad_steps % spec.random_reset_every == 0:
+                    self._jump(self.rng.uniform(*self.task.bounds, size=len(self.names)), reset_policy=False)
+                    event = "random-reset"
         train_stats = self.learner.update(batch, self.weights(batch.obs))
         self.win_cur.extend(
             [float(r.success), *(r.term_sums[n] for n in self.task.term_names)] for r in records
         )
         self.since_jump += 1
+        decision = None
         if self.explorer is not None and (e + 1) % cfg.explore_every == 0 and judged:
-            if self._inner_still_improving():
-                event = "wait"
-                decision = None
-            else:
-                decision = self.explorer.check(perf, cfg.n_epochs - e - 1)
-            self.win_prev, self.win_cur = self.win_cur, []
-        else:
-            decision = None
+            with outer:
+                if self._inner_still_improving():
+                    event = "wait"
+                else:
+                    decision = self.explorer.check(perf, cfg.n_epochs - e - 1)
+                self.win_prev, self.win_cur = self.win_cur, []
         if decision is not None:
-            if decision.action == "jump":
-                self._jump(decision.candidates[0], spec.reset_policy)
-                self.log.jumps += 1
-                event = "jump"
-            elif decision.action == "return" and self.best_state is not None:
-                self._restore(self.best_state)
-                self.recent.clear()
-                self.win_prev, self.win_cur, self.since_jump = [], [], 0
-                self.log.returns += 1
-                event = "return"
+            with outer:
+                if decision.action == "jump":
+                    self._jump(decision.candidates[0], spec.reset_policy)
+                    self.log.jumps += 1
+                    event = "jump"
+                elif decision.action == "return" and self.best_state is not None:
+                    self._restore(self.best_state)
+                    self.recent.clear()
+                    self.win_prev, self.win_cur, self.since_jump = [], [], 0
+                    self.log.returns += 1
+                    event = "return"
         self.epoch += 1
         succ = [r.success for r in records]
         return {
@@ -310,6 +326,7 @@ class Trainer:
             "returns": self.log.returns,
             **train_stats,
             "epoch_s": time.perf_counter() - t0,
+            "outer_s": outer.total,
         }
 
     def finish(self) -> bool:
