@@ -55,6 +55,9 @@ def test_report_writes_table_and_figures(tmp_path):
     landing = landing_file["groups"]
     assert [g["method"] for g in landing] == ["MORSE"]  # Gradient never jumps: no landing row
     assert "| hopper | hard | MORSE | " in table.split("Landing:")[1]
+    paired = json.loads((tmp_path / "paired.json").read_text())["groups"]
+    assert [(g["method"], g["n"]) for g in paired] == [("Gradient", 2)]
+    assert "| hopper | hard | Gradient | " in table.split("Paired by seed")[1]
     for name in ("success_hopper_hard.png", "weights_pca_hopper_hard.png", "landscape_hopper_hard.png"):
         assert (tmp_path / name).stat().st_size > 1000, name
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment, summarize_by
 from morse.benchmarks.landing import landing_stats, landing_table
+from morse.benchmarks.paired import paired_stats, paired_table
 from morse.benchmarks.timing import overhead_stats, overhead_table
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_json, atomic_write_text, git_commit
@@ -238,8 +239,8 @@ def calibrate(args: argparse.Namespace) -> int:
 
 def write_report(data: dict[str, Any], out: Path, command: str) -> None:
     """``table.md`` (one row per env/level/method, with the commits and config overrides of its runs, then
-    the landing and outer-loop overhead tables), ``landing.json`` (recording ``command``, the command that
-    wrote the report, and the commit) and the figures."""
+    the paired, landing and outer-loop overhead tables), ``paired.json`` and ``landing.json`` (each
+    recording ``command``, the command that wrote the report, and the commit) and the figures."""
     runs = [r for r in data["runs"] if "error" not in r]
     old = "(rows from before per-row commands: see this file's git history)"
     commands = sorted({r.get("command", old) for r in runs}) or [data["command"]]
@@ -264,11 +265,15 @@ def write_report(data: dict[str, Any], out: Path, command: str) -> None:
             f"| {r['env']} | {r['level']} | {r['method']} | {r['mean']:.3f} | "
             f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] | {r['std']:.3f} | {r['n']} | {over_s} | {commits} |"
         )
+    paired = paired_stats(runs)
+    lines += paired_table(paired)
     landing = landing_stats(runs)
     lines += landing_table(landing)
     lines += overhead_table(overhead_stats(runs))
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
-    atomic_write_json(out / "landing.json", {"command": command, "commit": git_commit(), "groups": landing})
+    meta = {"command": command, "commit": git_commit()}
+    atomic_write_json(out / "landing.json", {**meta, "groups": landing})
+    atomic_write_json(out / "paired.json", {**meta, "groups": paired})
     try:
         _plot_curves(data, out)
         _plot_weights(data, out)
