@@ -241,6 +241,7 @@ def write_report(data: dict[str, Any], out: Path, command: str) -> None:
     """``table.md`` (one row per env/level/method, with the commits and config overrides of its runs, then
     the paired, landing and outer-loop overhead tables), ``paired.json`` and ``landing.json`` (each
     recording ``command``, the command that wrote the report, and the commit) and the figures."""
+    meta = {"command": command, "commit": git_commit()}
     runs = [r for r in data["runs"] if "error" not in r]
     old = "(rows from before per-row commands: see this file's git history)"
     commands = sorted({r.get("command", old) for r in runs}) or [data["command"]]
@@ -271,7 +272,6 @@ def write_report(data: dict[str, Any], out: Path, command: str) -> None:
     lines += landing_table(landing)
     lines += overhead_table(overhead_stats(runs))
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
-    meta = {"command": command, "commit": git_commit()}
     atomic_write_json(out / "landing.json", {**meta, "groups": landing})
     atomic_write_json(out / "paired.json", {**meta, "groups": paired})
     try:

@@ -45,15 +45,21 @@ def read_json(path: str | Path) -> Any:
         raise ValueError(f"{path} is not valid JSON: {exc}") from exc
 
 
-def git_commit(default: str = "unknown") -> str:
-    """The current commit of the source tree (with ``-dirty`` when it has uncommitted changes)."""
-    root = Path(__file__).resolve().parents[3]
+def git_commit(default: str = "unknown", root: str | Path | None = None) -> str:
+    """The current commit of the source tree, with ``-dirty`` when tracked files outside ``results/`` have
+    uncommitted changes (results files are what experiments write: they do not change the code that ran).
+
+    Args:
+        default: Returned when ``root`` is not a git checkout (or git is missing).
+        root: The checkout (default: the one this package is imported from).
+    """
+    root = Path(__file__).resolve().parents[3] if root is None else Path(root)
     try:
         sha = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
         )
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results"],
             cwd=root,
             capture_output=True,
             text=True,
