@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import re
 
 import pytest
 
@@ -100,3 +102,42 @@ def test_aliases_copy_the_source_row(tmp_path):
     assert set(rows) == {"oracle/easy", "oracle/hard"}  # an alias without a finished source is skipped
     assert rows["oracle/hard"]["same_run_as"] == "oracle/easy" and rows["oracle/hard"]["level"] == "hard"
     assert rows["oracle/hard"]["success_rate"] == rows["oracle/easy"]["success_rate"]
+
+
+def test_a_crashing_run_is_recorded_and_the_finished_ones_are_kept(tmp_path):
+    """Issue 4 sec. 5: a run that crashes mid-way never costs another run's result, and is retried."""
+    from tests.bandit import bandit_task
+
+    from morse.tasks.registry import register
+
+    calls = {"n": 0}
+
+    def flaky(o, a, n, i):  # fine for 12 steps, then NaN from the "simulator"
+        calls["n"] += 1
+        return math.nan if calls["n"] > 12 else 0.0
+
+    register(
+        "crashing-bandit", lambda **kw: bandit_task(name="crashing-bandit", terms={"a": flaky, "b": "b"})
+    )
+    good = TrainConfig(task="bandit-ok", method="constant", seed=0, total_steps=64, eval_episodes=4)
+    register("bandit-ok", lambda **kw: bandit_task(name="bandit-ok"))
+    specs = [
+        RunSpec("first", "Constant", good, {"overrides": {}}),
+        RunSpec("crash", "Constant", TrainConfig(**{**good.to_dict(), "task": "crashing-bandit"}), {}),
+        RunSpec("last", "Constant", TrainConfig(**{**good.to_dict(), "seed": 1}), {"overrides": {}}),
+    ]
+    res = tmp_path / "results.json"
+    run_experiment(specs, res, tmp_path / "runs", "c", workers=1, log=lambda m: None)
+    rows = {r["key"]: r for r in json.loads(res.read_text())["runs"]}
+    assert set(rows) == {"first", "crash", "last"}
+    assert "success_rate" in rows["first"] and "success_rate" in rows["last"]
+    assert "error" not in rows["first"] and "error" not in rows["last"]
+    assert re.search(r"term 'a' returned nan at env \d+, step \d+", rows["crash"]["error"])
+    summary = json.loads(res.read_text())["summary"]
+    assert summary[0]["n"] == 2  # the error row is not counted
+
+    msgs: list[str] = []
+    run_experiment(specs, res, tmp_path / "runs", "c", workers=1, log=msgs.append)
+    assert "1 to go" in msgs[0]  # only the crashed run is tried again
+    again = {r["key"]: r for r in json.loads(res.read_text())["runs"]}
+    assert again["first"] == rows["first"] and again["last"] == rows["last"]
