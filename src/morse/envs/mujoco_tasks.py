@@ -46,8 +46,8 @@ TABLE_THRESHOLDS = {
 #: box, ``||a||^2 = dim``, at some step of every episode), nor HalfCheetah's x > 5 (it reaches 0.87 on
 #: average) nor Walker2d's x > 0.8 (it learns to stand: final x 0.09 on average). Hopper's and Walker2d's
 #: recalibrated control limits equal the action dimension, i.e. they cannot bind; Walker2d's task reduces to
-#: "survive 100 steps and end at x > 0" and is not a meaningful benchmark until its Oracle walks (trained to
-#: 1.23M steps it still stands: results/mujoco/walker2d_oracle_long.json).
+#: "survive 100 steps and end at x > 0": a survival task, not a walking one, until its Oracle walks (trained
+#: to 1.23M steps it still stands: results/mujoco/walker2d_oracle_long.json).
 THRESHOLDS = {
     "halfcheetah": Thresholds(0.28, 3.218),  # Oracle success 0.90 (table's: 0.00)
     "hopper": Thresholds(0.8, 3.0),  # Oracle success 0.99 (table's: 0.00)
