@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from morse.benchmarks.markdown import captioned_table
 from morse.utils.stats import bootstrap_ci
 
 
@@ -104,23 +105,27 @@ def landing_stats(
 
 def landing_table(rows: Sequence[dict[str, Any]]) -> list[str]:
     """Markdown lines for :func:`landing_stats` rows (empty when there are none)."""
-    if not rows:
-        return []
-    thr = rows[0]["threshold"]
-    lines = [
-        "",
+    thr = rows[0]["threshold"] if rows else ""
+    return captioned_table(
         f"Landing: a tried weight vector (initial or jump target) lands if training success reached {thr} "
         "while it was held; (1 - rate)^k: chance that k tries (the most of any run) all miss.",
-        "",
-        "| env | level | method | landed / tried | rate | 95 % CI | runs | never landed (seeds) | k "
-        "| (1 - rate)^k |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        never = " ".join(str(s) for s in r["runs_never_landed"]) or "-"
-        lines.append(
-            f"| {r['env']} | {r['level']} | {r['method']} | {r['landed']} / {r['tried']} | {r['rate']:.2f} | "
-            f"[{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}] | {r['runs']} | {never} | "
-            f"{r['max_tries']} | {r['p_miss_all']:.2f} |"
-        )
-    return lines
+        [
+            *("env", "level", "method", "landed / tried", "rate", "95 % CI", "runs", "never landed (seeds)"),
+            *("k", "(1 - rate)^k"),
+        ],
+        [
+            [
+                r["env"],
+                r["level"],
+                r["method"],
+                f"{r['landed']} / {r['tried']}",
+                f"{r['rate']:.2f}",
+                f"[{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]",
+                str(r["runs"]),
+                " ".join(str(s) for s in r["runs_never_landed"]) or "-",
+                str(r["max_tries"]),
+                f"{r['p_miss_all']:.2f}",
+            ]
+            for r in rows
+        ],
+    )

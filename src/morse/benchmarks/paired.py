@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from morse.benchmarks.markdown import captioned_table
 from morse.utils.stats import bootstrap_ci
 
 
@@ -71,21 +72,21 @@ def paired_stats(runs: Sequence[dict[str, Any]], reference: str = "MORSE") -> li
 
 def paired_table(rows: Sequence[dict[str, Any]]) -> list[str]:
     """Markdown lines for :func:`paired_stats` rows (empty when there are none)."""
-    if not rows:
-        return []
-    ref = rows[0]["reference"]
-    lines = [
-        "",
+    ref = rows[0]["reference"] if rows else ""
+    return captioned_table(
         f"Paired by seed: success of {ref} minus the method's, on the seeds both ran (bootstrap 95 % CI "
         f"over seeds); wins / ties / losses of {ref}.",
-        "",
-        f"| env | level | method | {ref} - method (mean) | 95 % CI | n | wins / ties / losses |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['env']} | {r['level']} | {r['method']} | {r['diff']:+.3f} | "
-            f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}] | {r['n']} | "
-            f"{r['wins']} / {r['ties']} / {r['losses']} |"
-        )
-    return lines
+        ["env", "level", "method", f"{ref} - method (mean)", "95 % CI", "n", "wins / ties / losses"],
+        [
+            [
+                r["env"],
+                r["level"],
+                r["method"],
+                f"{r['diff']:+.3f}",
+                f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]",
+                str(r["n"]),
+                f"{r['wins']} / {r['ties']} / {r['losses']}",
+            ]
+            for r in rows
+        ],
+    )

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from morse.benchmarks.markdown import captioned_table
 from morse.utils.stats import summarize
 
 
@@ -68,21 +69,20 @@ def overhead_stats(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def overhead_table(rows: Sequence[dict[str, Any]]) -> list[str]:
     """Markdown lines for :func:`overhead_stats` rows (empty when there are none)."""
-    if not rows:
-        return []
-    lines = [
-        "",
+    return captioned_table(
         "Outer-loop overhead inside the runs: outer_s / (epoch_s - outer_s) per run (hypergradient, "
         "explorer, jumps; see morse.benchmarks.timing).",
-        "",
-        "| env | level | method | overhead (mean) | 95 % CI | n | outer s / training s (all runs) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        o = r["overhead"]
-        lines.append(
-            f"| {r['env']} | {r['level']} | {r['method']} | {100 * o['mean']:.1f} % | "
-            f"[{100 * o['ci95'][0]:.1f}, {100 * o['ci95'][1]:.1f}] % | {o['n']} | "
-            f"{r['outer_s']:.0f} / {r['epoch_s']:.0f} |"
-        )
-    return lines
+        ["env", "level", "method", "overhead (mean)", "95 % CI", "n", "outer s / training s (all runs)"],
+        [
+            [
+                r["env"],
+                r["level"],
+                r["method"],
+                f"{100 * r['overhead']['mean']:.1f} %",
+                f"[{100 * r['overhead']['ci95'][0]:.1f}, {100 * r['overhead']['ci95'][1]:.1f}] %",
+                str(r["overhead"]["n"]),
+                f"{r['outer_s']:.0f} / {r['epoch_s']:.0f}",
+            ]
+            for r in rows
+        ],
+    )
