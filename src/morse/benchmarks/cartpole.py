@@ -11,6 +11,7 @@ import argparse
 import itertools
 import shlex
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -148,8 +149,8 @@ def write_report(data: dict[str, Any], out: Path) -> None:
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
     try:
         _plot(data, out / "success_curves.png")
-    except ImportError:
-        pass
+    except ImportError as exc:  # the tables and JSON are written; only the figures need the extra
+        warnings.warn(f"{out}: figures not drawn - {exc}", stacklevel=2)
 
 
 def _plot(data: dict[str, Any], path: Path) -> None:

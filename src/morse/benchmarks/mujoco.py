@@ -11,6 +11,7 @@ import argparse
 import json
 import shlex
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -277,8 +278,8 @@ def write_report(data: dict[str, Any], out: Path, command: str) -> None:
     try:
         _plot_curves(data, out)
         _plot_weights(data, out)
-    except ImportError:
-        pass
+    except ImportError as exc:  # the tables and JSON are written; only the figures need the extra
+        warnings.warn(f"{out}: figures not drawn - {exc}", stacklevel=2)
 
 
 def _plot_curves(data: dict[str, Any], out: Path) -> None:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from morse.utils.optional import require
+from morse.plotting.figure import pyplot, save_figure
 
 
 def plot_success_curves(groups: list[tuple[str, list[dict[str, Any]]]], path: str | Path, title: str) -> Path:
@@ -15,11 +15,7 @@ def plot_success_curves(groups: list[tuple[str, list[dict[str, Any]]]], path: st
 
     A run's ``curve`` rows are ``[env_steps, success_rate, P, weights, event]``; the plotted value is P.
     """
-    require("matplotlib", "plot", "Plotting")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for label, runs in groups:
@@ -37,7 +33,4 @@ def plot_success_curves(groups: list[tuple[str, list[dict[str, Any]]]], path: st
     )
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

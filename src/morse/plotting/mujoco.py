@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from morse.plotting.figure import pyplot, save_figure
 from morse.utils.optional import require
 
 
@@ -19,21 +20,28 @@ def _pca(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean, axes
 
 
+def _curve_weights(runs: list[dict[str, Any]], who: str) -> np.ndarray:
+    """The weights of every curve row of every run, ``[M, K]``; a clear error when there are none."""
+    rows = [c[3] for r in runs for c in r.get("curve") or []]
+    if not rows:
+        raise ValueError(f"{who}: none of the {len(runs)} runs has a curve with weights to plot")
+    lengths = sorted({len(w) for w in rows})
+    if len(lengths) != 1:
+        raise ValueError(f"{who}: the runs' weight vectors differ in length ({lengths})")
+    return np.array(rows, dtype=np.float64)
+
+
 def plot_weight_pca(runs: list[dict[str, Any]], path: str | Path, title: str) -> Path:
     """One panel per method: the weight trajectory of each seed projected on the top-2 PCs of all visited
     weights; colour = outer-loop progress, red = points where a jump landed."""
-    require("matplotlib", "plot", "Plotting")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     methods = sorted({r["method"] for r in runs})
-    allw = np.array([c[3] for r in runs for c in r["curve"]])
+    allw = _curve_weights(runs, "plot_weight_pca")
     mean, axes = _pca(allw)
     fig, axs = plt.subplots(1, len(methods), figsize=(4 * len(methods), 3.6), squeeze=False)
     for ax, m in zip(axs[0], methods, strict=True):
-        for r in (r for r in runs if r["method"] == m):
+        for r in (r for r in runs if r["method"] == m and r.get("curve")):
             w = np.array([c[3] for c in r["curve"]])
             z = (w - mean) @ axes.T
             ax.scatter(z[:, 0], z[:, 1], c=np.linspace(0, 1, len(z)), cmap="viridis", s=8)
@@ -42,10 +50,7 @@ def plot_weight_pca(runs: list[dict[str, Any]], path: str | Path, title: str) ->
         ax.set(title=m, xlabel="PC 1", ylabel="PC 2")
     fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_success_landscape(
@@ -53,16 +58,15 @@ def plot_success_landscape(
 ) -> Path:
     """Success over the weights, from every epoch of every run: (weights at the epoch, success of the
     episodes in it) projected on the top-2 PCs and interpolated on a grid (nearest-neighbour fill)."""
-    require("matplotlib", "plot", "Plotting")
-    import matplotlib
+    plt = pyplot()
+    griddata = require("scipy.interpolate", "plot", "The success landscape").griddata
+    from scipy.spatial import QhullError
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from scipy.interpolate import griddata
-
-    pts = [(c[3], c[1]) for r in runs for c in r["curve"] if c[1] is not None]
-    w = np.array([p[0] for p in pts])
-    s = np.array([p[1] for p in pts])
+    pts = [(c[3], c[1]) for r in runs for c in r.get("curve") or [] if c[1] is not None]
+    if not pts:
+        raise ValueError("plot_success_landscape: no run has an epoch with a success rate to plot")
+    w = np.array([p[0] for p in pts], dtype=np.float64)
+    s = np.array([p[1] for p in pts], dtype=np.float64)
     mean, axes = _pca(w)
     z = (w - mean) @ axes.T
     gx, gy = np.meshgrid(
@@ -72,7 +76,7 @@ def plot_success_landscape(
     try:
         grid = griddata(z, s, (gx, gy), method="linear")
         grid = np.where(np.isnan(grid), fill, grid)
-    except Exception:  # degenerate point sets (e.g. constant weights only) have no triangulation
+    except (QhullError, ValueError):  # degenerate point sets (e.g. constant weights only): no triangulation
         grid = fill
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     im = ax.contourf(gx, gy, grid, levels=20, cmap="viridis", vmin=0, vmax=1)
@@ -84,7 +88,4 @@ def plot_success_landscape(
     fig.colorbar(im, ax=ax, label="success rate")
     ax.set(title=title, xlabel="PC 1", ylabel="PC 2")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

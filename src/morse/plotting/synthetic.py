@@ -1,12 +1,7 @@
-"""Figures of the synthetic benchmark: example landscapes and optimisation paths (paper App. A.2, A.3).
-
-matplotlib (extra ``plot``) is imported inside the functions with the ``Agg`` backend, so importing this
-module costs nothing and a missing matplotlib gives an error that names the extra to install.
-"""
+"""Figures of the synthetic benchmark: example landscapes and optimisation paths (paper App. A.2, A.3)."""
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -15,15 +10,9 @@ import numpy as np
 import torch
 
 from morse.benchmarks.landscapes import Landscape
-from morse.utils.optional import require
+from morse.plotting.figure import pyplot, save_figure
 
 _GRID = 161
-
-
-def _plt() -> Any:
-    mpl = require("matplotlib", "plot", "Plotting")
-    mpl.use("Agg")
-    return importlib.import_module("matplotlib.pyplot")
 
 
 def _grid(f: Landscape, n: int = _GRID) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,17 +46,13 @@ def _heat(ax: Any, f: Landscape) -> Any:
 
 def plot_landscapes(landscapes: Sequence[Landscape], path: str | Path) -> Path:
     """One heatmap per landscape (2-D only), global maximum starred (paper Fig. "Example landscapes")."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(landscapes), figsize=(4.2 * len(landscapes), 3.8), squeeze=False)
     for ax, f in zip(axes[0], landscapes, strict=True):
         im = _heat(ax, f)
         ax.set_title(f"{f.name} (seed {f.seed})", fontsize=10)
     fig.colorbar(im, ax=list(axes[0]), shrink=0.85, label="f(x)")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, bbox_inches="tight")
 
 
 def plot_paths(
@@ -90,7 +75,7 @@ def plot_paths(
     white dot and the answer a red star. Baselines that do not move by steps (random search, CMA-ES, TPE)
     show as a cloud of white dots.
     """
-    plt = _plt()
+    plt = pyplot()
     n = len(runs)
     cols = min(4, n)
     rows = (n + cols - 1) // cols
@@ -141,8 +126,4 @@ def plot_paths(
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100, bbox_inches="tight")

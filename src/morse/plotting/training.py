@@ -5,16 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from morse.utils.optional import require
+from morse.plotting.figure import pyplot, save_figure
 
 
 def plot_run(history: list[dict[str, Any]], path: str | Path, title: str = "") -> Path:
     """Two panels: success rate (per epoch and P) and each weight, against env steps; jumps as red lines."""
-    require("matplotlib", "plot", "Plotting")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     steps = [r["env_steps"] for r in history]
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
@@ -44,8 +40,4 @@ def plot_run(history: list[dict[str, Any]], path: str | Path, title: str = "") -
     if title:
         ax1.set_title(title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
