@@ -102,6 +102,29 @@ def test_invalid_settings_are_refused(bandit):
         train(bandit_task(oracle=None), method="oracle", total_steps=100)
     with pytest.raises(ValueError, match=r"unknown reinforce settings \['bogus'\]"):
         train(bandit, total_steps=100, learner={"bogus": 1})
+    with pytest.raises(ValueError, match=r"freeze_at_success must be in \(0, 1\] or None, got 1.5"):
+        train(bandit, total_steps=100, freeze_at_success=1.5)
+
+
+def test_freeze_at_success_holds_the_weights_while_success_is_saturated(bandit):
+    """Same seed with and without the freeze: identical until P first reaches the threshold; after that the
+    frozen run takes no hypergradient step while P stays there, and the free run keeps moving its weights."""
+    kw = dict(method="gradient", total_steps=12_000, seed=1, init_weights=WRONG, learner={"lr": 0.01})
+    free = train(bandit, lr_coef=0.05, **kw)
+    held = train(bandit, lr_coef=0.05, freeze_at_success=0.6, **kw)
+    first = next(i for i, r in enumerate(held.history) if r["frozen_steps"] > 0)
+    assert held.history[first - 1]["weights"] == free.history[first - 1]["weights"]
+    assert held.history[first]["perf"] >= 0.6 and free.history[first]["perf"] >= 0.6
+    for prev, row in zip(held.history[first:], held.history[first + 1 :], strict=False):
+        if row["frozen_steps"] > prev["frozen_steps"]:  # this epoch's outer step was skipped
+            assert row["weights"] == prev["weights"] and row["hypergrad_norm"] is None
+            assert row["perf"] >= 0.6
+        else:  # an outer step was taken (or the series diverged): P was below the threshold
+            assert row["perf"] < 0.6
+    assert held.history[-1]["frozen_steps"] > 10 and free.history[-1]["frozen_steps"] == 0
+    moved = [r for r, p in zip(free.history[first:], free.history[first - 1 :], strict=False)
+             if r["weights"] != p["weights"]]  # fmt: skip
+    assert moved  # without the freeze the weights keep moving at saturated success
 
 
 def test_hypergradient_through_weights_tensor_equals_direct(bandit):

@@ -193,6 +193,7 @@ def run_training(
             "jumps": trainer.log.jumps,
             "returns": trainer.log.returns,
             "neumann_skips": trainer.log.neumann_skips,
+            "frozen_steps": trainer.log.frozen_steps,
             "wall_s": time.perf_counter() - t0,
             "commit": git_commit(),
         }

@@ -104,6 +104,11 @@ class TrainConfig:
         inner_patience: ``morse`` only: postpone at most this many windows after a jump.
         wait_needs_success: ``morse`` only: postpone only while some episode since the jump succeeded
             (``P > 0``); for tasks where good weights show success within one check window (MuJoCo).
+        freeze_at_success: Skip the hypergradient step while ``P`` (judged) is at least this; None never
+            skips (the paper). At saturated success the hypergradient is estimated from the few failures
+            and can walk the weights off a cliff that the policy reaches only later (HalfCheetah-hard seed 6
+            at 8M: forward weight 0.18 -> 0.02 while P >= 0.96, then success 0.94 -> 0 under constant
+            weights). Opt-in until measured more widely; skipped steps are counted in ``frozen_steps``.
         perf_episodes: P is the success rate over this many most recent episodes (since the last jump).
         eval_episodes: Episodes of the final evaluation (>= 100 for reported numbers; 0 skips it, e.g. for
             benchmarks that score returns, and reports NaN).
@@ -142,6 +147,7 @@ class TrainConfig:
     inner_converge_tol: float = 0.05
     inner_patience: int = 4
     wait_needs_success: bool = False
+    freeze_at_success: float | None = None
     perf_episodes: int = 50
     eval_episodes: int = 100
     checkpoint_every: int = 10
@@ -175,6 +181,8 @@ class TrainConfig:
             raise ValueError(f"neumann_damping must be >= 0, got {self.neumann_damping}")
         if self.env_workers not in (0, 1):
             raise ValueError(f"env_workers must be 0 or 1, got {self.env_workers}")
+        if self.freeze_at_success is not None and not 0.0 < float(self.freeze_at_success) <= 1.0:
+            raise ValueError(f"freeze_at_success must be in (0, 1] or None, got {self.freeze_at_success}")
         if self.min_weight_updates > self.max_weight_updates:
             raise ValueError("min_weight_updates must be <= max_weight_updates")
 

@@ -39,6 +39,7 @@ class EpochLog:
     neumann_skips: int = 0
     weight_updates: int = 0
     grad_steps: int = 0
+    frozen_steps: int = 0
     jumps: int = 0
     returns: int = 0
 
@@ -274,7 +275,10 @@ class Trainer:
                 if self.explorer.record(self.weights.constant(), perf):
                     self.best_state = self._snapshot()
         hyper_norm = None
-        if spec.gradient and e % cfg.grad_every == 0:
+        saturated = judged and cfg.freeze_at_success is not None and perf >= cfg.freeze_at_success
+        if spec.gradient and e % cfg.grad_every == 0 and saturated:
+            self.log.frozen_steps += 1
+        elif spec.gradient and e % cfg.grad_every == 0:
             with outer:
                 hyper_norm = self._hyper_step(batch)
                 if spec.random_reset_every and self.log.grad_steps % spec.random_reset_every == 0:
@@ -321,6 +325,7 @@ class Trainer:
             "hypergrad_norm": hyper_norm,
             "grad_steps": self.log.grad_steps,
             "neumann_skips": self.log.neumann_skips,
+            "frozen_steps": self.log.frozen_steps,
             "event": event,
             "jumps": self.log.jumps,
             "returns": self.log.returns,
