@@ -68,7 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``morse`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # what results files record as their "command" (morse.utils.io.command_line)
     try:
         return int(args._run(args) or 0)
     except (ValueError, FileNotFoundError, ImportError) as exc:

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import shlex
-import sys
 import warnings
 from pathlib import Path
 from typing import Any
@@ -18,7 +16,7 @@ from typing import Any
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment
 from morse.envs.cartpole_mo import cartpole_mo_task
 from morse.trainer.config import TrainConfig
-from morse.utils.io import atomic_write_text
+from morse.utils.io import atomic_write_text, command_line
 from morse.utils.stats import summarize
 
 LABELS = {
@@ -59,9 +57,7 @@ def _grid_key(point: tuple[float, ...]) -> str:
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     results = out / "results.json"
-    command = "morse experiment cartpole " + shlex.join(
-        sys.argv[3:] if sys.argv[1:3] == ["experiment", "cartpole"] else []
-    )
+    command = command_line(args)
     specs = [
         RunSpec(f"{label}/s{s}", label, _config(LABELS[label], s, args.steps))
         for label in LABELS

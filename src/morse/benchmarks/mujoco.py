@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 import warnings
 from pathlib import Path
 from typing import Any
@@ -22,7 +20,7 @@ from morse.benchmarks.landing import landing_stats, landing_table
 from morse.benchmarks.paired import paired_stats, paired_table
 from morse.benchmarks.timing import overhead_stats, overhead_table
 from morse.trainer.config import TrainConfig
-from morse.utils.io import atomic_write_json, atomic_write_text, git_commit
+from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit
 
 LABELS = {
     "Oracle": "oracle",
@@ -74,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     if args.calibrate:
         return calibrate(args)
     if args.report_only:
-        report_only(args.out, "morse experiment mujoco " + shlex.join(sys.argv[3:]))
+        report_only(args.out, command_line(args))
         print((Path(args.out) / "table.md").read_text())
         return 0
     overrides = TrainConfig.parse_overrides(args.set)
@@ -97,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
                     if source not in specs:
                         specs[source] = _spec(env, level_run, label, seed, args.steps, overrides)
     out = Path(args.out)
-    command = "morse experiment mujoco " + shlex.join(sys.argv[3:])
+    command = command_line(args)
     data = run_experiment(
         specs.values(),
         out / "results.json",
@@ -225,7 +223,7 @@ def calibrate(args: argparse.Namespace) -> int:
     atomic_write_json(
         out,
         {
-            "command": "morse experiment mujoco " + shlex.join(sys.argv[3:]),
+            "command": command_line(args),
             "commit": git_commit(),
             "protocol": "App. A.2: train the Oracle (table weights) "
             "for calibration_steps, roll out 320 episodes; keep each table threshold the Oracle meets in "

@@ -16,8 +16,6 @@ import argparse
 import multiprocessing as mp
 import os
 import platform
-import shlex
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,7 +25,7 @@ import numpy as np
 
 from morse.tasks.task import Task
 from morse.trainer.config import TrainConfig
-from morse.utils.io import atomic_write_json, git_commit, read_json
+from morse.utils.io import atomic_write_json, command_line, git_commit, read_json
 from morse.utils.optional import require
 from morse.utils.stats import summarize
 
@@ -163,7 +161,7 @@ def run_vs(args: argparse.Namespace) -> int:
         for impl in ("morse_ppo", "sb3_ppo")
         if (impl, s) not in done
     ]
-    command = "morse bench ppo-vs-sb3 " + shlex.join(sys.argv[3:])
+    command = command_line(args)
 
     def write() -> None:
         body: dict[str, Any] = {
@@ -287,7 +285,7 @@ def run_throughput(args: argparse.Namespace) -> int:
         return float(res[a]["mean"] / res[b]["mean"])
 
     body = {
-        "command": "morse bench throughput " + shlex.join(sys.argv[3:]),
+        "command": command_line(args),
         "commit": git_commit(),
         "env": ENV_ID,
         "layout": LAYOUT,
@@ -334,7 +332,7 @@ def run_overhead(args: argparse.Namespace) -> int:
             walls[m].append(time.perf_counter() - t0)
     base = float(np.mean(walls["constant"]))
     body = {
-        "command": "morse bench overhead " + shlex.join(sys.argv[3:]),
+        "command": command_line(args),
         "commit": git_commit(),
         "task": "cartpole-mo",
         "steps": args.steps,

@@ -15,7 +15,6 @@ trial and the first cumulative step at which a trial's training success rate (pe
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,7 @@ import numpy as np
 
 from morse.benchmarks.experiment import curve_rows, load_results, merge_row, resumable
 from morse.trainer.config import TrainConfig
-from morse.utils.io import atomic_write_json, atomic_write_text, git_commit, read_json
+from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit, read_json
 from morse.utils.stats import summarize
 
 LABEL = "Optuna TPE (constant weights)"
@@ -161,7 +160,7 @@ def run(ns: argparse.Namespace) -> int:
         "target": ns.target,
         "runs_dir": ns.runs_dir,
         "overrides": TrainConfig.parse_overrides(ns.set),
-        "command": "morse experiment sweep " + shlex.join(sys.argv[3:]),
+        "command": command_line(ns),
     }
     if ns.trials < 1 or ns.trial_steps < 1:
         raise ValueError(f"--trials and --trial-steps must be >= 1, got {ns.trials} and {ns.trial_steps}")

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import shlex
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -68,3 +71,14 @@ def git_commit(default: str = "unknown", root: str | Path | None = None) -> str:
         return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.CalledProcessError):
         return default
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The ``morse ...`` command that produced ``args``, for the ``command`` field of a results file.
+
+    :func:`morse.cli.main` stores the argument list it parsed as ``args.argv`` (so a call like
+    ``main(["experiment", "mujoco", ...])`` from Python records its own arguments, not the caller's
+    ``sys.argv``); without it, the process's ``sys.argv`` is used.
+    """
+    argv = getattr(args, "argv", None)
+    return "morse " + shlex.join(sys.argv[1:] if argv is None else argv)

@@ -1,0 +1,64 @@
+"""``morse experiment mujoco`` end to end at a tiny budget: the results schema of issue 4, the Oracle alias,
+the report files, skipping finished runs, and the command recorded from the arguments actually parsed."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from morse.cli import main
+
+pytest.importorskip("mujoco")
+
+TINY = ["--steps", "400", "--workers", "1", "--set", "n_envs=2", "n_steps=100", "eval_episodes=2"]
+
+
+def test_tiny_experiment_writes_the_results_schema_and_skips_finished_runs(tmp_path, capsys):
+    args = ["experiment", "mujoco", "--env", "hopper", "--level", "hard", "--methods", "Oracle", "MORSE"]
+    args += ["--seeds", "1", *TINY, "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    assert main(args) == 0
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert data["command"] == "morse " + " ".join(args)
+    assert data["commit"]
+    rows = {r["key"]: r for r in data["runs"]}
+    assert set(rows) == {"hopper/easy/Oracle/s0", "hopper/hard/Oracle/s0", "hopper/hard/MORSE/s0"}
+    for r in rows.values():
+        assert r["env"] == "hopper" and r["seed"] == 0 and r["env_steps"] == 400
+        assert 0.0 <= r["success_rate"] <= 1.0
+        assert set(r["final_weights"]) == {"task", "survival", "forward", "ctrl"}
+        assert r["overrides"] == {"n_envs": 2, "n_steps": 100, "eval_episodes": 2}
+    oracle_hard, oracle_easy = rows["hopper/hard/Oracle/s0"], rows["hopper/easy/Oracle/s0"]
+    assert oracle_hard["level"] == "hard" and oracle_easy["level"] == "easy"  # run once, reported at both
+    assert oracle_hard["success_rate"] == oracle_easy["success_rate"]
+    assert (
+        rows["hopper/hard/MORSE/s0"]["level"] == "hard" and rows["hopper/hard/MORSE/s0"]["method"] == "MORSE"
+    )
+    summary = {(s["env"], s["level"], s["method"]): s for s in data["summary"]}
+    assert set(summary) == {
+        ("hopper", "easy", "Oracle"),
+        ("hopper", "hard", "Oracle"),
+        ("hopper", "hard", "MORSE"),
+    }
+    assert all(set(s) >= {"mean", "std", "ci95", "n"} and s["n"] == 1 for s in summary.values())
+    for name in (
+        "table.md",
+        "landing.json",
+        "paired.json",
+        "success_hopper_hard.png",
+        "landscape_hopper_hard.png",
+    ):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+    capsys.readouterr()
+
+    assert main(args) == 0  # everything finished: nothing is run again
+    assert "2 runs already finished, 0 to go" in capsys.readouterr().out
+    again = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert again["runs"] == data["runs"]
+
+
+def test_an_unknown_override_is_refused_before_anything_runs(tmp_path, capsys):
+    args = ["experiment", "mujoco", "--env", "hopper", "--seeds", "1", "--set", "explor_every=10"]
+    assert main([*args, "--out", str(tmp_path / "out"), "--runs-dir", str(tmp_path / "runs")]) == 2
+    assert "unknown config keys ['explor_every']" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()
