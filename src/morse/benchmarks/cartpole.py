@@ -133,7 +133,8 @@ def write_report(data: dict[str, Any], out: Path) -> None:
         g = data["grid"]
         lines += [
             "",
-            f"Grid search: {g['points']} constant-weight points ({g['values']} per weight), one seed each, "
+            f"Grid search: {g['points']} constant-weight point{'s' * (g['points'] != 1)} "
+            f"({g['values']} per weight), one seed each, "
             f"{g['env_steps_total']:,} env steps in all; best point {g['best_weights']} "
             f"(raw success {g['best_raw_success']:.2f}, retrained with every seed in the row above).",
         ]

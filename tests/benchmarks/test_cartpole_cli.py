@@ -1,0 +1,39 @@
+"""``morse experiment cartpole`` end to end at a tiny budget: rows, the grid search's retraining of its best
+point with every seed, the report, and skipping finished runs."""
+
+from __future__ import annotations
+
+import json
+
+from morse.cli import main
+
+
+def test_tiny_cartpole_experiment(tmp_path, capsys):
+    args = ["experiment", "cartpole", "--seeds", "2", "--methods", "Constant", "MORSE", "Grid search"]
+    args += ["--steps", "2000", "--grid", "0.5", "--workers", "1"]
+    args += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    assert main(args) == 0
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert data["command"] == "morse " + " ".join(args).replace("Grid search", "'Grid search'")
+    rows = {r["key"]: r for r in data["runs"]}
+    point = {"task": 0.5, "survival": 0.5, "position": 0.5, "interference": 0.5}
+    assert set(rows) == {
+        "Constant/s0", "Constant/s1", "MORSE/s0", "MORSE/s1",
+        "grid/0.5,0.5,0.5,0.5", "Grid search/s0", "Grid search/s1",
+    }  # fmt: skip
+    assert rows["grid/0.5,0.5,0.5,0.5"]["method"] == "grid-point"
+    for s in (0, 1):  # the best grid point, retrained under every seed, never updated
+        assert rows[f"Grid search/s{s}"]["final_weights"] == point
+    assert rows["Constant/s0"]["final_weights"] != rows["Constant/s1"]["final_weights"]  # random per seed
+    assert all(r["env_steps"] == 2000 and 0.0 <= r["success_rate"] <= 1.0 for r in rows.values())
+    assert data["grid"]["points"] == 1 and data["grid"]["env_steps_total"] == 2000
+    summary = {s["method"]: s for s in data["summary"]}
+    assert set(summary) == {"Constant", "MORSE", "Grid search"}
+    assert all(s["n"] == 2 and len(s["ci95"]) == 2 for s in summary.values())
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert "1 constant-weight point (" in table and data["command"] in table
+    assert (tmp_path / "out" / "success_curves.png").stat().st_size > 0
+    capsys.readouterr()
+
+    assert main(args) == 0
+    assert json.loads((tmp_path / "out" / "results.json").read_text())["runs"] == data["runs"]
