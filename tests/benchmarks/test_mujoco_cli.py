@@ -62,3 +62,12 @@ def test_an_unknown_override_is_refused_before_anything_runs(tmp_path, capsys):
     assert main([*args, "--out", str(tmp_path / "out"), "--runs-dir", str(tmp_path / "runs")]) == 2
     assert "unknown config keys ['explor_every']" in capsys.readouterr().err
     assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()
+
+
+def test_seed_list_runs_exactly_those_seeds(tmp_path, capsys):
+    args = ["experiment", "mujoco", "--env", "hopper", "--methods", "Gradient", "--seed-list", "2", *TINY]
+    assert main([*args, "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert [r["key"] for r in data["runs"]] == ["hopper/hard/Gradient/s2"]
+    assert main([*args[: -len(TINY)], "--seed-list", "-1", "--out", str(tmp_path / "o2")]) == 2
+    assert "--seed-list: seeds must be >= 0, got [-1]" in capsys.readouterr().err

@@ -40,3 +40,22 @@ def test_fires_with_probability_one_minus_performance() -> None:
 def test_probability_floor_of_the_morse_preset() -> None:
     assert _rate(ExplorationTrigger(0.01, min_prob=0.5), 0.9, 0.9) == pytest.approx(0.5, abs=0.03)
     assert _rate(ExplorationTrigger(0.01, min_prob=0.5), 0.2, 0.2) == pytest.approx(0.8, abs=0.03)
+
+
+def test_floor_applies_only_below_floor_below() -> None:
+    """``jump_floor_below``: below it the morse floor (always jump), at or above it the paper's 1 - P."""
+    t = ExplorationTrigger(0.01, min_prob=1.0, floor_below=0.5)
+    assert _rate(t, 0.3, 0.3) == 1.0
+    assert _rate(t, 0.5, 0.5) == pytest.approx(0.5, abs=0.03)
+    assert _rate(t, 0.8, 0.8) == pytest.approx(0.2, abs=0.03)
+    assert _rate(t, 1.0, 1.0) == 0.0
+    assert _rate(ExplorationTrigger(0.01, min_prob=1.0), 0.8, 0.8) == 1.0  # default: the floor everywhere
+
+
+def test_the_random_draw_does_not_depend_on_the_probability() -> None:
+    """A stalled check draws once whatever its probability, so a run whose checks all have P < floor_below
+    keeps the same random stream (and the same jumps) with and without ``jump_floor_below``."""
+    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    ExplorationTrigger(0.01, min_prob=1.0).should_explore(0.8, 0.8, a)
+    ExplorationTrigger(0.01, min_prob=1.0, floor_below=0.5).should_explore(0.8, 0.8, b)
+    assert a.random() == b.random()

@@ -104,6 +104,20 @@ def test_invalid_settings_are_refused(bandit):
         train(bandit, total_steps=100, learner={"bogus": 1})
     with pytest.raises(ValueError, match=r"freeze_at_success must be in \(0, 1\] or None, got 1.5"):
         train(bandit, total_steps=100, freeze_at_success=1.5)
+    with pytest.raises(ValueError, match=r"jump_floor_below must be in \[0, 1\], got -0.1"):
+        train(bandit, total_steps=100, jump_floor_below=-0.1)
+
+
+def test_jump_floor_below_reaches_the_explorer(bandit):
+    from morse.trainer.trainer import Trainer
+
+    cfg = dict(task="bandit", total_steps=640, seed=0, n_envs=8, n_steps=8)
+    morse = Trainer(TrainConfig(method="morse", jump_floor_below=0.5, **cfg), bandit).explorer
+    assert morse.trigger.min_prob == 1.0 and morse.trigger.floor_below == 0.5
+    default = Trainer(TrainConfig(method="morse", **cfg), bandit).explorer
+    assert default.trigger.floor_below == 1.0
+    paper = Trainer(TrainConfig(method="morse-paper", jump_floor_below=0.5, **cfg), bandit).explorer
+    assert paper.trigger.min_prob == 0.0  # no floor to limit: the paper's 1 - P everywhere
 
 
 def test_freeze_at_success_holds_the_weights_while_success_is_saturated(bandit):

@@ -40,7 +40,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", nargs="+", default=["hopper"], choices=ENVS)
     p.add_argument("--level", nargs="+", default=["hard"], choices=["easy", "hard"])
     p.add_argument("--methods", nargs="+", default=["Oracle", "Gradient", "MORSE"], choices=list(LABELS))
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seeds", type=int, default=3, help="run seeds 0 .. SEEDS-1")
+    p.add_argument(
+        "--seed-list",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="SEED",
+        help="run exactly these seeds instead (e.g. the seeds of a comparison where a setting can matter)",
+    )
     p.add_argument(
         "--steps", type=int, default=1_000_000, help="env steps per run, identical for every method"
     )
@@ -76,12 +84,15 @@ def run(args: argparse.Namespace) -> int:
         print((Path(args.out) / "table.md").read_text())
         return 0
     overrides = TrainConfig.parse_overrides(args.set)
+    seeds = sorted(set(args.seed_list)) if args.seed_list is not None else list(range(args.seeds))
+    if any(s < 0 for s in seeds):
+        raise ValueError(f"--seed-list: seeds must be >= 0, got {seeds}")
     specs: dict[str, RunSpec] = {}
     aliases: dict[str, tuple[str, dict[str, Any]]] = {}
     for env in args.env:
         for level in args.level:
             for label in args.methods:
-                for seed in range(args.seeds):
+                for seed in seeds:
                     key = f"{env}/{level}/{label}/s{seed}"
                     if label == "Oracle" and level != "easy":
                         # The Oracle's weights are the table's, inside both boxes: the level changes

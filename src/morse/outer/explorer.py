@@ -43,6 +43,8 @@ class ExplorerConfig:
         return_to_best: When a jump is due but refused for lack of budget, and at the end, go back to the
             best point if it beats the current one (ours).
         min_jump_prob: Floor on the trigger's jump probability ``1 - P`` when ``P < 1`` (0 = paper).
+        floor_below: The floor applies only while ``P`` is below this (1.0: at every ``P < 1``); at or above
+            it the trigger jumps with the paper's ``1 - P``.
     """
 
     gate: Gate = "performance"
@@ -51,6 +53,7 @@ class ExplorerConfig:
     reserve: int = 0
     return_to_best: bool = False
     min_jump_prob: float = 0.0
+    floor_below: float = 1.0
 
     @classmethod
     def preset(cls, name: str, explore_every: int, alpha: float = 0.01) -> ExplorerConfig:
@@ -116,7 +119,9 @@ class Explorer:
     n_returns: int = 0
 
     def __post_init__(self) -> None:
-        self.trigger = ExplorationTrigger(self.config.alpha, self.config.min_jump_prob)
+        self.trigger = ExplorationTrigger(
+            self.config.alpha, self.config.min_jump_prob, self.config.floor_below
+        )
 
     def record(self, x: np.ndarray, perf: float, payload: Any = None) -> bool:
         """Record an evaluated point; returns True if it is the new best (the caller may then save state)."""

@@ -20,10 +20,13 @@ class ExplorationTrigger:
         min_prob: Floor on the jump probability below ``P = 1``: ``max(1 - P, min_prob)`` (0 = Alg. 1). With
             a remembered best point to return to, a jump from a good-but-not-perfect point is cheap
             insurance, so our ``morse`` preset explores more than ``1 - P`` would.
+        floor_below: ``min_prob`` applies only while ``P`` is below this; at or above it the probability is
+            Alg. 1's ``1 - P`` (1.0: the floor holds at every ``P < 1``).
     """
 
     alpha: float = 0.01
     min_prob: float = 0.0
+    floor_below: float = 1.0
 
     def should_explore(self, perf: float, prev_perf: float | None, rng: np.random.Generator) -> bool:
         """Whether to jump now.
@@ -37,5 +40,6 @@ class ExplorationTrigger:
         if improvement >= self.alpha:
             return False
         p = float(np.clip(perf, 0.0, 1.0))
-        prob = 0.0 if p >= 1.0 else max(1.0 - p, self.min_prob)
+        floor = self.min_prob if p < self.floor_below else 0.0
+        prob = 0.0 if p >= 1.0 else max(1.0 - p, floor)
         return bool(rng.random() < prob)

@@ -109,6 +109,10 @@ class TrainConfig:
             and can walk the weights off a cliff that the policy reaches only later (HalfCheetah-hard seed 6
             at 8M: forward weight 0.18 -> 0.02 while P >= 0.96, then success 0.94 -> 0 under constant
             weights). Opt-in until measured more widely; skipped steps are counted in ``frozen_steps``.
+        jump_floor_below: ``morse`` only: a stalled check jumps with probability 1 while P is below this and
+            with the paper's ``1 - P`` at or above it (1.0, the default: with probability 1 at every P < 1).
+            On Walker2d-hard and Hopper-hard the default left weights at P = 0.6-0.98 that were still
+            improving; opt-in until measured.
         perf_episodes: P is the success rate over this many most recent episodes (since the last jump).
         eval_episodes: Episodes of the final evaluation (>= 100 for reported numbers; 0 skips it, e.g. for
             benchmarks that score returns, and reports NaN).
@@ -148,6 +152,7 @@ class TrainConfig:
     inner_patience: int = 4
     wait_needs_success: bool = False
     freeze_at_success: float | None = None
+    jump_floor_below: float = 1.0
     perf_episodes: int = 50
     eval_episodes: int = 100
     checkpoint_every: int = 10
@@ -183,6 +188,8 @@ class TrainConfig:
             raise ValueError(f"env_workers must be 0 or 1, got {self.env_workers}")
         if self.freeze_at_success is not None and not 0.0 < float(self.freeze_at_success) <= 1.0:
             raise ValueError(f"freeze_at_success must be in (0, 1] or None, got {self.freeze_at_success}")
+        if not 0.0 <= float(self.jump_floor_below) <= 1.0:
+            raise ValueError(f"jump_floor_below must be in [0, 1], got {self.jump_floor_below}")
         if self.min_weight_updates > self.max_weight_updates:
             raise ValueError("min_weight_updates must be <= max_weight_updates")
 

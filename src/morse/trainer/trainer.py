@@ -111,6 +111,7 @@ class Trainer:
             ecfg = ExplorerConfig.preset(self.spec.explorer, config.explore_every, config.alpha)
             if self.spec.gate is not None:
                 ecfg = dataclasses.replace(ecfg, gate=self.spec.gate)
+            ecfg = dataclasses.replace(ecfg, floor_below=config.jump_floor_below)
             self.explorer = Explorer(sampler, ecfg, self.rng)
         self.log = EpochLog()
         self.recent: deque[bool] = deque(maxlen=config.perf_episodes)
