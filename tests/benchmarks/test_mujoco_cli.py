@@ -69,5 +69,14 @@ def test_seed_list_runs_exactly_those_seeds(tmp_path, capsys):
     assert main([*args, "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     assert [r["key"] for r in data["runs"]] == ["hopper/hard/Gradient/s2"]
-    assert main([*args[: -len(TINY)], "--seed-list", "-1", "--out", str(tmp_path / "o2")]) == 2
+    bad = [
+        *args[: -len(TINY)],
+        "--seed-list",
+        "-1",
+        "--out",
+        str(tmp_path / "o2"),
+        "--runs-dir",
+        str(tmp_path),
+    ]
+    assert main(bad) == 2
     assert "--seed-list: seeds must be >= 0, got [-1]" in capsys.readouterr().err
