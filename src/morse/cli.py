@@ -31,6 +31,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
         "Optuna TPE over constant weights, one PPO run per trial",
     ),
     (
+        "experiment",
+        "compare",
+        "morse.benchmarks.compare",
+        "one setting against its baseline, seed by seed, across two results files",
+    ),
+    (
         "bench",
         "synthetic",
         "morse.benchmarks.synthetic",
