@@ -276,8 +276,9 @@ class Trainer:
                 if self.explorer.record(self.weights.constant(), perf):
                     self.best_state = self._snapshot()
         hyper_norm = None
-        saturated = judged and cfg.freeze_at_success is not None and perf >= cfg.freeze_at_success
-        if spec.gradient and e % cfg.grad_every == 0 and saturated:
+        # freeze_at_success: while the judged success is saturated, the weights that gave it are kept.
+        frozen = judged and cfg.freeze_at_success is not None and perf >= cfg.freeze_at_success
+        if spec.gradient and e % cfg.grad_every == 0 and frozen:
             self.log.frozen_steps += 1
         elif spec.gradient and e % cfg.grad_every == 0:
             with outer:
