@@ -111,8 +111,8 @@ class TrainConfig:
             weights). Opt-in until measured more widely; skipped steps are counted in ``frozen_steps``.
         jump_floor_below: ``morse`` only: a stalled check jumps with probability 1 while P is below this and
             with the paper's ``1 - P`` at or above it (1.0, the default: with probability 1 at every P < 1).
-            On Walker2d-hard and Hopper-hard the default left weights at P = 0.6-0.98 that were still
-            improving; opt-in until measured.
+            Measured on Hopper-hard 2M and Walker2d-hard 1M (0.5 against 1.0): no gain (README), so the
+            default stays 1.0.
         perf_episodes: P is the success rate over this many most recent episodes (since the last jump).
         eval_episodes: Episodes of the final evaluation (>= 100 for reported numbers; 0 skips it, e.g. for
             benchmarks that score returns, and reports NaN).
