@@ -3,11 +3,10 @@
 A setting (``--set freeze_at_success=0.95``, ``--set jump_floor_below=0.5``, ...) is run into its own
 results file with the same env, level, method, seeds and budget as a baseline experiment. Runs are
 deterministic per seed, so a pair of runs is identical until the setting first changes a decision: the
-``same_until`` column (the number of leading curve rows the two runs share) says where that was, and a 0
-or a parting before the setting could act, warns that the pair was not comparable bit for bit (other code,
-other budget). The report gives each
-seed's success in both files and the mean of ``new - base`` with a bootstrap 95 % CI over seeds, and the
-wins / ties / losses of the new setting.
+``same_until`` column (the number of leading curve rows the two runs share) says where that was; a pair that
+parts before the setting could act was not comparable bit for bit (other code, other budget). The report
+gives each seed's success in both files and the mean of ``new - base`` with a bootstrap 95 % CI over seeds
+(:func:`morse.benchmarks.paired.difference_stats`), and the wins / ties / losses of the new setting.
 """
 
 from __future__ import annotations
@@ -20,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from morse.benchmarks.markdown import captioned_table
+from morse.benchmarks.paired import difference_cells, difference_stats
 from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit, read_json
-from morse.utils.stats import bootstrap_ci
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -96,19 +95,7 @@ def compare_runs(base: dict[tuple, dict[str, Any]], new: dict[tuple, dict[str, A
     groups = []
     for cell in sorted({(s["env"], s["level"], s["method"]) for s in seeds}):
         d = np.array([s["diff"] for s in seeds if (s["env"], s["level"], s["method"]) == cell])
-        groups.append(
-            {
-                "env": cell[0],
-                "level": cell[1],
-                "method": cell[2],
-                "diff": float(d.mean()),
-                "ci95": list(bootstrap_ci(d)),
-                "n": int(d.size),
-                "wins": int((d > 0).sum()),
-                "ties": int((d == 0).sum()),
-                "losses": int((d < 0).sum()),
-            }
-        )
+        groups.append({"env": cell[0], "level": cell[1], "method": cell[2]} | difference_stats(d))
     return {"seeds": seeds, "groups": groups}
 
 
@@ -129,18 +116,7 @@ def compare_table(result: dict[str, Any], base: str, new: str) -> list[str]:
         "Mean of new - base success over the shared seeds (bootstrap 95 % CI over seeds); wins / ties / "
         "losses of the new setting.",
         ["env", "level", "method", "new - base (mean)", "95 % CI", "n", "wins / ties / losses"],
-        [
-            [
-                g["env"],
-                g["level"],
-                g["method"],
-                f"{g['diff']:+.3f}",
-                f"[{g['ci95'][0]:+.3f}, {g['ci95'][1]:+.3f}]",
-                str(g["n"]),
-                f"{g['wins']} / {g['ties']} / {g['losses']}",
-            ]
-            for g in result["groups"]
-        ],
+        [[g["env"], g["level"], g["method"], *difference_cells(g)] for g in result["groups"]],
     )
     lines += captioned_table(
         "Per seed. same until: leading curve rows (iterations) the two runs share - where the setting first "

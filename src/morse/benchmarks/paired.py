@@ -18,6 +18,32 @@ from morse.benchmarks.markdown import captioned_table
 from morse.utils.stats import bootstrap_ci
 
 
+def difference_stats(d: np.ndarray, seeds: list[int] | None = None) -> dict[str, Any]:
+    """Mean of per-seed differences ``d`` (shape ``[n]``) with its bootstrap 95 % CI, ``n``, the ``seeds``
+    (when given), and the counts of positive / zero / negative differences (``wins``, ``ties``, ``losses``
+    of the first term)."""
+    d = np.asarray(d, dtype=np.float64)
+    return {
+        "diff": float(d.mean()),
+        "ci95": list(bootstrap_ci(d)),
+        "n": int(d.size),
+        **({} if seeds is None else {"seeds": seeds}),
+        "wins": int((d > 0).sum()),
+        "ties": int((d == 0).sum()),
+        "losses": int((d < 0).sum()),
+    }
+
+
+def difference_cells(r: dict[str, Any]) -> list[str]:
+    """Formatted ``diff``, ``ci95``, ``n`` and ``wins / ties / losses`` of a :func:`difference_stats` row."""
+    return [
+        f"{r['diff']:+.3f}",
+        f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]",
+        str(r["n"]),
+        f"{r['wins']} / {r['ties']} / {r['losses']}",
+    ]
+
+
 def paired_stats(runs: Sequence[dict[str, Any]], reference: str = "MORSE") -> list[dict[str, Any]]:
     """``reference`` minus each other method, over the seeds both ran, per (env, level).
 
@@ -53,19 +79,8 @@ def paired_stats(runs: Sequence[dict[str, Any]], reference: str = "MORSE") -> li
             continue
         d = np.array([ref[s] - cell[s] for s in seeds])
         rows.append(
-            {
-                "env": env,
-                "level": level,
-                "reference": reference,
-                "method": method,
-                "diff": float(d.mean()),
-                "ci95": list(bootstrap_ci(d)),
-                "n": len(seeds),
-                "seeds": seeds,
-                "wins": int((d > 0).sum()),
-                "ties": int((d == 0).sum()),
-                "losses": int((d < 0).sum()),
-            }
+            {"env": env, "level": level, "reference": reference, "method": method}
+            | difference_stats(d, seeds)
         )
     return rows
 
@@ -77,16 +92,5 @@ def paired_table(rows: Sequence[dict[str, Any]]) -> list[str]:
         f"Paired by seed: success of {ref} minus the method's, on the seeds both ran (bootstrap 95 % CI "
         f"over seeds); wins / ties / losses of {ref}.",
         ["env", "level", "method", f"{ref} - method (mean)", "95 % CI", "n", "wins / ties / losses"],
-        [
-            [
-                r["env"],
-                r["level"],
-                r["method"],
-                f"{r['diff']:+.3f}",
-                f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]",
-                str(r["n"]),
-                f"{r['wins']} / {r['ties']} / {r['losses']}",
-            ]
-            for r in rows
-        ],
+        [[r["env"], r["level"], r["method"], *difference_cells(r)] for r in rows],
     )
