@@ -58,6 +58,12 @@ def test_report_writes_table_and_figures(tmp_path):
     paired = json.loads((tmp_path / "paired.json").read_text())["groups"]
     assert [(g["method"], g["n"]) for g in paired] == [("Gradient", 2)]
     assert "| hopper | hard | Gradient | " in table.split("Paired by seed")[1]
+    speed = json.loads((tmp_path / "speed.json").read_text())["groups"]
+    assert [(g["method"], g["n"], "paired" in g) for g in speed] == [
+        ("Gradient", 2, True),
+        ("MORSE", 2, False),
+    ]
+    assert "| hopper | hard | Gradient | " in table.split("first reached 80%")[1]
     for name in ("success_hopper_hard.png", "weights_pca_hopper_hard.png", "landscape_hopper_hard.png"):
         assert (tmp_path / name).stat().st_size > 1000, name
 

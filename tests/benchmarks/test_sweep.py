@@ -9,16 +9,7 @@ import pytest
 pytest.importorskip("optuna")
 pytest.importorskip("mujoco")
 
-from morse.benchmarks.sweep import first_crossing, run_sweep
-
-
-def test_first_crossing_counts_steps_of_earlier_trials():
-    a = [[100, 0.1], [200, 0.5]]
-    b = [[100, 0.7], [200, 0.85]]
-    assert first_crossing([a, b], 0.8) == 400
-    assert first_crossing([b], 0.8) == 200
-    assert first_crossing([a], 0.8) is None
-    assert first_crossing([], 0.8) is None
+from morse.benchmarks.sweep import run_sweep
 
 
 def _args(tmp_path, trials):

@@ -18,6 +18,7 @@ import numpy as np
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment, summarize_by
 from morse.benchmarks.landing import landing_stats, landing_table
 from morse.benchmarks.paired import paired_stats, paired_table
+from morse.benchmarks.speed import speed_stats, speed_table
 from morse.benchmarks.timing import overhead_stats, overhead_table
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit
@@ -249,8 +250,9 @@ def calibrate(args: argparse.Namespace) -> int:
 
 def write_report(data: dict[str, Any], out: Path, command: str) -> None:
     """``table.md`` (one row per env/level/method, with the commits and config overrides of its runs, then
-    the paired, landing and outer-loop overhead tables), ``paired.json`` and ``landing.json`` (each
-    recording ``command``, the command that wrote the report, and the commit) and the figures."""
+    the paired, landing, env-steps-to-80 % and outer-loop overhead tables), ``paired.json``,
+    ``landing.json`` and ``speed.json`` (each recording ``command``, the command that wrote the report,
+    and the commit) and the figures."""
     meta = {"command": command, "commit": git_commit()}
     runs = [r for r in data["runs"] if "error" not in r]
     old = "(rows from before per-row commands: see this file's git history)"
@@ -280,9 +282,12 @@ def write_report(data: dict[str, Any], out: Path, command: str) -> None:
     lines += paired_table(paired)
     landing = landing_stats(runs)
     lines += landing_table(landing)
+    speed = speed_stats(runs)
+    lines += speed_table(speed)
     lines += overhead_table(overhead_stats(runs))
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
     atomic_write_json(out / "landing.json", {**meta, "groups": landing})
+    atomic_write_json(out / "speed.json", {**meta, "groups": speed})
     atomic_write_json(out / "paired.json", {**meta, "groups": paired})
     try:
         _plot_curves(data, out)

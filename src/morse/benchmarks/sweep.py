@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from morse.benchmarks.experiment import curve_rows, load_results, merge_row, resumable
+from morse.benchmarks.speed import first_crossing
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit, read_json
 from morse.utils.stats import summarize
@@ -68,22 +69,6 @@ def _trial_config(args: dict[str, Any], seed: int, weights: dict[str, float]) ->
             **args["overrides"],
         }
     )
-
-
-def first_crossing(curves: list[list[list[Any]]], target: float) -> int | None:
-    """Cumulative env steps at which the first trial's per-epoch training success reached ``target``.
-
-    Args:
-        curves: Per trial, in order, the experiment curve rows ``[env_steps, success, ...]``.
-        target: Success-rate threshold in ``[0, 1]``.
-    """
-    offset = 0
-    for curve in curves:
-        for row in curve:
-            if row[1] is not None and row[1] >= target:
-                return offset + int(row[0])
-        offset += int(curve[-1][0]) if curve else 0
-    return None
 
 
 def run_sweep(args: dict[str, Any], seed: int) -> dict[str, Any]:
