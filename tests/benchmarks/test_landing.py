@@ -50,6 +50,11 @@ def test_landing_rate_counts_judged_windows_and_failed_runs():
     assert row["max_tries"] == 2 and row["p_miss_all"] == pytest.approx(0.75**2)
     lines = landing_table([row])
     assert any(line.startswith("| hopper | hard | MORSE | 1 / 4 | 0.25 |") for line in lines)
+    assert any("| 2 | 1 (seed 1) | 2 |" in line for line in lines)  # a count, then the seed
+    lines = landing_table([row | {"runs_never_landed": [0, 3]}, row | {"runs_never_landed": []}])
+    assert any("| 2 (seeds 0, 3) |" in line for line in lines) and any(
+        "| 2 | - | 2 |" in line for line in lines
+    )
 
 
 def test_return_windows_are_not_new_tries():

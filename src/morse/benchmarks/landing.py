@@ -110,7 +110,7 @@ def landing_table(rows: Sequence[dict[str, Any]]) -> list[str]:
         f"Landing: a tried weight vector (initial or jump target) lands if training success reached {thr} "
         "while it was held; (1 - rate)^k: chance that k tries (the most of any run) all miss.",
         [
-            *("env", "level", "method", "landed / tried", "rate", "95 % CI", "runs", "never landed (seeds)"),
+            *("env", "level", "method", "landed / tried", "rate", "95 % CI", "runs", "never landed"),
             *("k", "(1 - rate)^k"),
         ],
         [
@@ -122,10 +122,17 @@ def landing_table(rows: Sequence[dict[str, Any]]) -> list[str]:
                 f"{r['rate']:.2f}",
                 f"[{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]",
                 str(r["runs"]),
-                " ".join(str(s) for s in r["runs_never_landed"]) or "-",
+                _never(r["runs_never_landed"]),
                 str(r["max_tries"]),
                 f"{r['p_miss_all']:.2f}",
             ]
             for r in rows
         ],
     )
+
+
+def _never(seeds: list[int]) -> str:
+    """``-``, ``1 (seed 3)`` or ``2 (seeds 1, 3)``: a count that cannot be read as a seed, and the seeds."""
+    if not seeds:
+        return "-"
+    return f"{len(seeds)} (seed{'s' if len(seeds) > 1 else ''} {', '.join(str(s) for s in seeds)})"
