@@ -9,13 +9,15 @@ with 8 seeds the bootstrap interval is narrow-biased, so read it next to the cou
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 import numpy as np
 
 from morse.benchmarks.markdown import captioned_table
 from morse.utils.stats import bootstrap_ci
+
+T = TypeVar("T")
 
 
 def difference_stats(d: np.ndarray, seeds: list[int] | None = None) -> dict[str, Any]:
@@ -44,6 +46,29 @@ def difference_cells(r: dict[str, Any]) -> list[str]:
     ]
 
 
+def seed_cells(
+    runs: Sequence[dict[str, Any]], value: Callable[[dict[str, Any]], T | None]
+) -> dict[tuple[str, str, str], dict[int, T]]:
+    """``value(row)`` of each result row, by (env, level, method) and then by seed.
+
+    Rows with an ``error``, and rows whose ``value`` is ``None``, are skipped.
+
+    Raises:
+        ValueError: Two rows for the same (env, level, method, seed) (names them): a pairing would be
+            ambiguous.
+    """
+    by: dict[tuple[str, str, str], dict[int, T]] = {}
+    for r in runs:
+        v = None if "error" in r else value(r)
+        if v is None:
+            continue
+        cell = by.setdefault((r["env"], r["level"], r["method"]), {})
+        if r["seed"] in cell:
+            raise ValueError(f"two rows for {r['env']}/{r['level']}/{r['method']} seed {r['seed']}")
+        cell[r["seed"]] = v
+    return by
+
+
 def paired_stats(runs: Sequence[dict[str, Any]], reference: str = "MORSE") -> list[dict[str, Any]]:
     """``reference`` minus each other method, over the seeds both ran, per (env, level).
 
@@ -61,14 +86,7 @@ def paired_stats(runs: Sequence[dict[str, Any]], reference: str = "MORSE") -> li
         ValueError: Two rows for the same (env, level, method, seed) (names them): a pairing would be
             ambiguous.
     """
-    by: dict[tuple[str, str, str], dict[int, float]] = {}
-    for r in runs:
-        if "error" in r:
-            continue
-        cell = by.setdefault((r["env"], r["level"], r["method"]), {})
-        if r["seed"] in cell:
-            raise ValueError(f"two rows for {r['env']}/{r['level']}/{r['method']} seed {r['seed']}")
-        cell[r["seed"]] = float(r["success_rate"])
+    by = seed_cells(runs, lambda r: float(r["success_rate"]))
     rows = []
     for (env, level, method), cell in sorted(by.items()):
         ref = by.get((env, level, reference))

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from morse.benchmarks.markdown import captioned_table
-from morse.benchmarks.paired import difference_cells, difference_stats
+from morse.benchmarks.paired import difference_cells, difference_stats, seed_cells
 from morse.utils.stats import bootstrap_ci
 
 
@@ -59,17 +59,13 @@ def speed_stats(
     """
     if not 0.0 < target <= 1.0:
         raise ValueError(f"target must be in (0, 1], got {target}")
-    by: dict[tuple[str, str, str], dict[int, tuple[int | None, int]]] = {}
-    for r in runs:
-        if "error" in r or not r.get("curve"):
-            continue
-        cell = by.setdefault((r["env"], r["level"], r["method"]), {})
-        if r["seed"] in cell:
-            raise ValueError(f"two rows for {r['env']}/{r['level']}/{r['method']} seed {r['seed']}")
-        cell[r["seed"]] = (
-            first_crossing([r["curve"]], target),
-            int(r.get("env_steps", r["curve"][-1][0])),
-        )
+
+    def hit_and_budget(r: dict[str, Any]) -> tuple[int | None, int] | None:
+        if not r.get("curve"):
+            return None
+        return first_crossing([r["curve"]], target), int(r.get("env_steps", r["curve"][-1][0]))
+
+    by = seed_cells(runs, hit_and_budget)
 
     def censored(cell: dict[int, tuple[int | None, int]], seeds: list[int]) -> np.ndarray:
         return np.array([float(cell[s][1] if cell[s][0] is None else cell[s][0]) for s in seeds])
