@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import signal
 
 import pytest
 
@@ -141,3 +143,28 @@ def test_a_crashing_run_is_recorded_and_the_finished_ones_are_kept(tmp_path):
     assert "1 to go" in msgs[0]  # only the crashed run is tried again
     again = {r["key"]: r for r in json.loads(res.read_text())["runs"]}
     assert again["first"] == rows["first"] and again["last"] == rows["last"]
+
+
+def test_a_killed_worker_is_recorded_and_the_others_run(tmp_path):
+    """A run whose process is killed (out of memory, a simulator segfault) becomes an error row naming the
+    signal; the runner neither hangs nor loses the other runs."""
+    from tests.bandit import bandit_task
+
+    from morse.tasks.registry import register
+
+    def killer(o, a, n, i):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    register("killed-bandit", lambda **kw: bandit_task(name="killed-bandit", terms={"a": killer, "b": "b"}))
+    register("bandit-ok", lambda **kw: bandit_task(name="bandit-ok"))
+    good = TrainConfig(task="bandit-ok", method="constant", seed=0, total_steps=64, eval_episodes=4)
+    specs = [
+        RunSpec("killed", "Constant", TrainConfig(**{**good.to_dict(), "task": "killed-bandit"}), {}),
+        RunSpec("fine", "Constant", good, {}),
+    ]
+    res = tmp_path / "results.json"
+    run_experiment(specs, res, tmp_path / "runs", "c", workers=2, log=lambda m: None)
+    rows = {r["key"]: r for r in json.loads(res.read_text())["runs"]}
+    assert "success_rate" in rows["fine"] and "error" not in rows["fine"]
+    assert rows["killed"]["error"].startswith("WorkerDied: the worker of job 0")
+    assert "killed by SIGKILL" in rows["killed"]["error"] and rows["killed"]["seed"] == 0

@@ -80,3 +80,18 @@ def test_seed_list_runs_exactly_those_seeds(tmp_path, capsys):
     ]
     assert main(bad) == 2
     assert "--seed-list: seeds must be >= 0, got [-1]" in capsys.readouterr().err
+
+
+def test_calibrate_writes_both_thresholds_per_env(tmp_path):
+    """App. A.2 protocol at a tiny budget: one Oracle per env (each in its own worker), both the table's
+    and the recalibrated thresholds with the Oracle's measured success, in the order of ``--env``."""
+    args = ["experiment", "mujoco", "--calibrate", "--env", "hopper", "halfcheetah", "--workers", "2"]
+    args += ["--calibration-steps", "16384", "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path)]
+    assert main(args) == 0
+    data = json.loads((tmp_path / "calibration.json").read_text())
+    assert data["command"] == "morse " + " ".join(args) and data["commit"]
+    assert [e["env"] for e in data["envs"]] == ["hopper", "halfcheetah"]
+    for e in data["envs"]:
+        assert e["steps"] >= 16384 and e["episodes"] >= 320 and 0.0 <= e["survival_rate"] <= 1.0
+        rec = e["recalibrated"]
+        assert 0.0 <= rec["oracle_success"] <= 1.0 and isinstance(rec["ctrl_vacuous"], bool)

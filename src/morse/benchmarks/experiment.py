@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import multiprocessing as mp
-import sys
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
@@ -22,6 +20,7 @@ from typing import Any
 
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_json, git_commit, read_json
+from morse.utils.procs import WorkerDied, imap_processes
 from morse.utils.stats import summarize
 
 
@@ -62,6 +61,17 @@ def curve_rows(history: list[dict[str, Any]]) -> list[list[Any]]:
     ]
 
 
+def _error_row(spec: RunSpec, error: str, tb: str) -> dict[str, Any]:
+    return {
+        "key": spec.key,
+        "method": spec.label,
+        "seed": spec.config.seed,
+        **spec.meta,
+        "error": error,
+        "traceback": tb,
+    }
+
+
 def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
     import torch
 
@@ -73,14 +83,7 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
     try:
         res = run_training(spec.config, out, resume=resumable(out, spec.config), progress=False)
     except Exception as exc:  # recorded, never fatal to the experiment
-        return {
-            "key": spec.key,
-            "method": spec.label,
-            "seed": spec.config.seed,
-            **spec.meta,
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(limit=5),
-        }
+        return _error_row(spec, f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=5))
     return {
         "key": spec.key,
         "method": spec.label,
@@ -211,13 +214,14 @@ def run_experiment(
         return merge_row(results_path, None if new_row is None else {**new_row, "command": command}, build)
 
     out = write(None)
-    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     args = [(s, str(run_root), commit) for s in todo]
-    with ctx.Pool(max(1, min(workers, len(args) or 1)), maxtasksperchild=1) as pool:
-        for i, row in enumerate(pool.imap_unordered(_star, args), 1):
-            out = write(row)
-            status = row.get("error") or f"success {row['success_rate']:.2f} ({row['wall_s']:.0f} s)"
-            log(f"[{i}/{len(args)}] {row['key']}: {status}")
+    finished = imap_processes(_star, args, max(1, min(workers, len(args) or 1)), on_death="yield")
+    for i, (j, row) in enumerate(finished, 1):
+        if isinstance(row, WorkerDied):  # killed, segfault: recorded like a crash, the other runs go on
+            row = _error_row(todo[j], f"WorkerDied: {row}", "")
+        out = write(row)
+        status = row.get("error") or f"success {row['success_rate']:.2f} ({row['wall_s']:.0f} s)"
+        log(f"[{i}/{len(args)}] {row['key']}: {status}")
     for key, (source, meta) in (aliases or {}).items():
         src = next((r for r in out["runs"] if r["key"] == source and "error" not in r), None)
         if src is not None:

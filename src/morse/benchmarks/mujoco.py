@@ -22,6 +22,7 @@ from morse.benchmarks.speed import speed_stats, speed_table
 from morse.benchmarks.timing import overhead_stats, overhead_table
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit
+from morse.utils.procs import imap_processes
 
 LABELS = {
     "Oracle": "oracle",
@@ -222,16 +223,16 @@ def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, 
     }
 
 
+def _calibrate_star(job: tuple[str, int, int, str]) -> dict[str, Any]:
+    return _calibrate_one(*job)
+
+
 def calibrate(args: argparse.Namespace) -> int:
     """Train the Oracle on each env and measure its success under the table's and recalibrated thresholds."""
-    import multiprocessing as mp
-
     out = Path(args.out) / "calibration.json"
-    ctx = mp.get_context("fork")
-    with ctx.Pool(args.workers, maxtasksperchild=1) as pool:
-        rows = pool.starmap(
-            _calibrate_one, [(env, args.calibration_steps, 0, args.runs_dir) for env in args.env]
-        )
+    jobs = [(env, args.calibration_steps, 0, args.runs_dir) for env in args.env]
+    done = dict(imap_processes(_calibrate_star, jobs, args.workers))
+    rows = [done[i] for i in range(len(jobs))]
     atomic_write_json(
         out,
         {

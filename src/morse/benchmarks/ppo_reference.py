@@ -27,6 +27,7 @@ from morse.tasks.task import Task
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_json, command_line, git_commit, read_json
 from morse.utils.optional import require
+from morse.utils.procs import imap_processes
 from morse.utils.stats import summarize
 
 ENV_ID = "Hopper-v5"
@@ -189,12 +190,10 @@ def run_vs(args: argparse.Namespace) -> int:
         atomic_write_json(out, body)
 
     write()
-    ctx = mp.get_context("fork")
-    with ctx.Pool(args.workers, maxtasksperchild=1) as pool:
-        for impl, seed, res in pool.imap_unordered(_job, jobs):
-            done[(impl, seed)] = {"seed": seed, **res}
-            write()
-            print(f"{impl} seed {seed}: return {res['return']:.1f} ({res['wall_s']:.0f} s)", flush=True)
+    for _, (impl, seed, res) in imap_processes(_job, jobs, args.workers):
+        done[(impl, seed)] = {"seed": seed, **res}
+        write()
+        print(f"{impl} seed {seed}: return {res['return']:.1f} ({res['wall_s']:.0f} s)", flush=True)
     print(Path(out).read_text())
     return 0
 

@@ -15,7 +15,6 @@ trial and the first cumulative step at which a trial's training success rate (pe
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +24,7 @@ from morse.benchmarks.experiment import curve_rows, load_results, merge_row, res
 from morse.benchmarks.speed import first_crossing
 from morse.trainer.config import TrainConfig
 from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit, read_json
+from morse.utils.procs import imap_processes
 from morse.utils.stats import summarize
 
 LABEL = "Optuna TPE (constant weights)"
@@ -134,8 +134,6 @@ def _star(a: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
 
 
 def run(ns: argparse.Namespace) -> int:
-    import multiprocessing as mp
-
     args = {
         "env": ns.env,
         "level": ns.level,
@@ -160,13 +158,12 @@ def run(ns: argparse.Namespace) -> int:
             todo.append(seed)
     commit = git_commit()
     print(f"{ns.seeds - len(todo)} sweeps already finished, {len(todo)} to go -> {path}")
-    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-    with ctx.Pool(max(1, min(ns.workers, len(todo) or 1)), maxtasksperchild=1) as pool:
-        for row in pool.imap_unordered(_star, [(args, s, commit) for s in todo]):
-            row["settings"] = {k: args[k] for k in keep}
-            merge_row(path, row, lambda runs: _results(runs, args))
-            hit = row["steps_to_target"]
-            print(f"{row['key']}: best success {row['best_success']:.2f}, steps to target {hit}")
+    jobs = [(args, s, commit) for s in todo]
+    for _, row in imap_processes(_star, jobs, max(1, min(ns.workers, len(todo) or 1))):
+        row["settings"] = {k: args[k] for k in keep}
+        merge_row(path, row, lambda runs: _results(runs, args))
+        hit = row["steps_to_target"]
+        print(f"{row['key']}: best success {row['best_success']:.2f}, steps to target {hit}")
     if not load_results(path)["runs"]:
         return 0
     data = merge_row(path, None, lambda runs: _results(runs, args))
