@@ -37,6 +37,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
         "one setting against its baseline, seed by seed, across two results files",
     ),
     (
+        "experiment",
+        "collect",
+        "morse.benchmarks.collect",
+        "the headline MuJoCo report: one results file and env-step budget per env",
+    ),
+    (
         "bench",
         "synthetic",
         "morse.benchmarks.synthetic",

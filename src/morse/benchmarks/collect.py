@@ -1,0 +1,180 @@
+"""``morse experiment collect``: the headline MuJoCo results, one env-step budget per env, in one report.
+
+Experiments at different budgets live in different results files (``results/mujoco`` at 1M,
+``results/mujoco_long`` at 2M, ...). This command takes one env from each file (``--take FILE ENV``),
+refuses an env whose rows were run at more than one budget, an env taken twice and a (env, level, method,
+seed) that appears twice, and writes ``results.json`` (the schema of ``morse experiment mujoco``, with
+``sources`` and ``budgets`` added), the full report of :func:`morse.benchmarks.mujoco.write_report`, and
+``headline.md``: one line per env and level, one column per method (mean, bootstrap 95 % CI, n).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from morse.benchmarks.experiment import load_results, summarize_by
+from morse.benchmarks.markdown import captioned_table
+from morse.benchmarks.mujoco import LABELS, write_report
+from morse.benchmarks.paired import paired_stats
+from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--take",
+        nargs=2,
+        action="append",
+        required=True,
+        metavar=("FILE", "ENV"),
+        help="the rows of ENV in results file FILE (repeat once per env)",
+    )
+    p.add_argument("--out", required=True, help="folder for results.json, table.md, headline.md, figures")
+
+
+def collect(takes: list[tuple[str, str]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The finished rows of each ``(file, env)`` and one source record per take.
+
+    Raises:
+        FileNotFoundError: A file that does not exist.
+        ValueError: An env taken twice, a take with no finished rows, an env whose rows differ in
+            ``env_steps`` (names the budgets found), or a (env, level, method, seed) seen twice.
+    """
+    runs: list[dict[str, Any]] = []
+    sources: list[dict[str, Any]] = []
+    seen: set[tuple[str, str, str, int]] = set()
+    for file, env in takes:
+        path = Path(file)
+        if not path.is_file():
+            raise FileNotFoundError(f"--take {file} {env}: no results file {file}")
+        if any(s["env"] == env for s in sources):
+            raise ValueError(f"--take: env {env!r} taken twice (one budget per env)")
+        rows = [r for r in load_results(path)["runs"] if r.get("env") == env and "error" not in r]
+        if not rows:
+            raise ValueError(f"--take {file} {env}: no finished rows of env {env!r} in {file}")
+        budgets = sorted({int(r["env_steps"]) for r in rows})
+        if len(budgets) > 1:
+            raise ValueError(f"--take {file} {env}: rows at {len(budgets)} budgets {budgets}; need one")
+        for r in rows:
+            key = (env, r["level"], r["method"], int(r["seed"]))
+            if key in seen:
+                raise ValueError(f"--take {file} {env}: two rows for {'/'.join(map(str, key))}")
+            seen.add(key)
+        runs += rows
+        commits = sorted({str(r.get("commit", "?"))[:7] for r in rows})
+        sources.append({"file": str(path), "env": env, "env_steps": budgets[0], "commits": commits})
+    return runs, sources
+
+
+def _short(steps: int) -> str:
+    return f"{steps / 1e6:.1f}M" if steps >= 100_000 else str(steps)
+
+
+def _budget(steps: int) -> str:
+    return f"{_short(steps)} ({steps:,} env steps)"
+
+
+def headline_table(summary: list[dict[str, Any]], sources: list[dict[str, Any]]) -> list[str]:
+    """Markdown lines: one row per (env, level), one column per method present."""
+    methods = [m for m in LABELS if any(s["method"] == m for s in summary)]
+    rows = []
+    for src in sources:
+        for level in ("hard", "easy"):
+            cells = {s["method"]: s for s in summary if (s["env"], s["level"]) == (src["env"], level)}
+            if not cells:
+                continue
+            row = [src["env"], level, _short(src["env_steps"])]
+            for m in methods:
+                s = cells.get(m)
+                row.append(
+                    "-"
+                    if s is None
+                    else f"{s['mean']:.3f} [{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}] ({s['n']})"
+                )
+            rows.append(row)
+    return captioned_table(
+        "Success of the final policy on 100 fresh episodes: mean over seeds [bootstrap 95 % CI] (n seeds), "
+        "one env-step budget per env, identical across the methods of a row.",
+        ["env", "level", "budget", *methods],
+        rows,
+    )
+
+
+ABLATIONS = ("wo/ Gradient", "wo/ Performance Metric", "wo/ Novelty Metric", "wo/ Reset Policy")
+
+
+def targets_table(
+    summary: list[dict[str, Any]], paired: list[dict[str, Any]], sources: list[dict[str, Any]]
+) -> list[str]:
+    """Markdown lines: issue 4's targets per env, computed from the summary and the paired rows.
+
+    Columns: MORSE / Oracle on Hard (target >= 0.9), MORSE - Gradient on Hard paired by seed, the change of
+    Gradient's and MORSE's mean from Easy to Hard (the paper: Gradient degrades, MORSE does not), and how
+    many ablations are below MORSE on the mean and by a paired 95 % CI above 0.
+    """
+
+    def mean(env: str, level: str, method: str) -> float | None:
+        s = [r["mean"] for r in summary if (r["env"], r["level"], r["method"]) == (env, level, method)]
+        return s[0] if s else None
+
+    def pair(env: str, method: str) -> dict[str, Any] | None:
+        p = [r for r in paired if (r["env"], r["level"], r["method"]) == (env, "hard", method)]
+        return p[0] if p else None
+
+    def change(env: str, method: str) -> str:
+        e, h = mean(env, "easy", method), mean(env, "hard", method)
+        return "-" if e is None or h is None else f"{e:.3f} -> {h:.3f}"
+
+    rows = []
+    for src in sources:
+        env = src["env"]
+        m, o = mean(env, "hard", "MORSE"), mean(env, "hard", "Oracle")
+        ratio = "-" if m is None or not o else f"{m / o:.2f} ({'met' if m >= 0.9 * o else 'missed'})"
+        g = pair(env, "Gradient")
+        vs_g = "-" if g is None else f"{g['diff']:+.3f} [{g['ci95'][0]:+.3f}, {g['ci95'][1]:+.3f}] ({g['n']})"
+        abl = [a for a in ABLATIONS if mean(env, "hard", a) is not None and m is not None]
+        below_mean = sum(mean(env, "hard", a) < m for a in abl)
+        below_ci = sum((p := pair(env, a)) is not None and p["ci95"][0] > 0 for a in abl)
+        ablations = "-" if not abl else f"{below_mean} / {len(abl)}, {below_ci} / {len(abl)}"
+        rows.append([env, ratio, vs_g, change(env, "Gradient"), change(env, "MORSE"), ablations])
+    return captioned_table(
+        "Targets (issue 4) at these budgets. MORSE / Oracle: ratio of the Hard means (target >= 0.9). "
+        "MORSE - Gradient: Hard, paired by seed, bootstrap 95 % CI (n seeds). Easy -> Hard: change of the "
+        "mean (the paper: Gradient degrades, MORSE does not). Ablations below MORSE: on the Hard mean, "
+        "and with the paired 95 % CI of MORSE - ablation above 0.",
+        [
+            "env",
+            "MORSE / Oracle",
+            "MORSE - Gradient",
+            "Gradient easy -> hard",
+            "MORSE easy -> hard",
+            "ablations below MORSE (mean, paired CI)",
+        ],
+        rows,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    runs, sources = collect([tuple(t) for t in args.take])
+    out, command = Path(args.out), command_line(args)
+    data = {
+        "command": command,
+        "commit": git_commit(),
+        "sources": sources,
+        "budgets": {s["env"]: s["env_steps"] for s in sources},
+        "runs": runs,
+        "summary": summarize_by(["env", "level", "method"])(runs),
+    }
+    atomic_write_json(out / "results.json", data, indent=None)
+    write_report(data, out, command)
+    lines = ["# MuJoCo headline: one budget per env", *headline_table(data["summary"], sources)]
+    lines += [*targets_table(data["summary"], paired_stats(runs), sources), ""]
+    lines += [
+        f"- {s['env']}: `{s['file']}`, {_budget(s['env_steps'])}, commits {', '.join(s['commits'])}"
+        for s in sources
+    ]
+    lines += ["", f"Command: `{command}`."]
+    atomic_write_text(out / "headline.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
