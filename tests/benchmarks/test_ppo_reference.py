@@ -45,12 +45,15 @@ def test_throughput_file(tmp_path):
         "hard_constant",
         "morse_full",
         "morse_ppo_constant_env_worker",
+        "morse_ppo_constant_gym_sync",
+        "morse_ppo_constant_gym_async",
     }
     assert set(data["steps_per_s"]) == configs
     assert all(v["mean"] > 0 and v["n"] == 1 for v in data["steps_per_s"].values())
     assert data["layout"]["n_envs"] == 32 and data["layout"]["n_steps"] == 512 and data["torch_threads"] == 1
-    for key in ("speedup_vs_sb3", "speedup_vs_sb3_env_worker", "morse_overhead"):
+    for key in ("speedup_vs_sb3", "speedup_vs_sb3_env_worker", "morse_overhead", "gym_sync_vs_local"):
         assert math.isfinite(data[key])
+    assert data["steps_per_s"]["morse_ppo_constant_gym_async"]["rounds"][0]["env_backend"] == "gym-async"
     assert data["morse_overhead_within_run"]["mean"] >= 0.0
     assert "cores" in data["machine"]
 

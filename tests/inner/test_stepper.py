@@ -1,4 +1,5 @@
-"""Stepping envs in a worker process changes wall time only: the numbers are the same as in-process."""
+"""Stepping envs in a worker process or in Gymnasium's vector envs changes wall time only: the numbers are
+the same as in-process."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from morse.inner.stepper import LocalEnvs, SplitEnvs, make_envs
+from morse.inner.stepper import GymVectorEnvs, LocalEnvs, SplitEnvs, make_envs
 from morse.tasks.task import TaskError
 from morse.trainer.api import train
 
@@ -103,3 +104,64 @@ def test_bad_worker_counts_are_refused():
         make_envs(_Broken, 4, "t", workers=2)
     with pytest.raises(ValueError, match="n_envs >= 2"):
         SplitEnvs(_Broken, 1, "t")
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_gymnasium_vector_envs_step_like_local(mode):
+    """Gymnasium's Sync/AsyncVectorEnv (autoreset off, resets through reset_mask) give each env the calls
+    LocalEnvs gives it: same observations, rewards, flags and infos, across falls and time-limit ends."""
+    make = lambda: gym.make("Hopper-v5", max_episode_steps=25)  # noqa: E731
+    plain, vec = LocalEnvs(make, 3, "hop", batch=False), GymVectorEnvs(make, 3, "hop", mode)
+    try:
+        assert vec.observation_space == plain.observation_space and vec.action_space == plain.action_space
+        for i in range(3):
+            (o1, i1), (o2, i2) = plain.reset(i, seed=10 + i), vec.reset(i, seed=10 + i)
+            np.testing.assert_array_equal(o1, o2)
+            assert i1 == i2
+        rng = np.random.default_rng(2)
+        ends = 0
+        for _ in range(60):
+            acts = rng.uniform(-1, 1, (3, 3))
+            a, b = plain.step(acts), vec.step(acts)
+            for (o1, r1, t1, u1, i1), (o2, r2, t2, u2, i2) in zip(a, b, strict=True):
+                np.testing.assert_array_equal(o1, o2)
+                assert (r1, t1, u1) == (r2, t2, u2) and i1 == i2 and set(i1) >= {"x_position"}
+            for i, res in enumerate(a):
+                if res[2] or res[3]:
+                    ends += 1
+                    (o1, _), (o2, _) = plain.reset(i), vec.reset(i)
+                    np.testing.assert_array_equal(o1, o2)
+        assert ends >= 3
+    finally:
+        plain.close()
+        vec.close()
+
+
+def test_training_is_identical_on_gymnasium_vector_envs():
+    kw = dict(method="morse", total_steps=3_000, seed=3, eval_episodes=5, n_envs=4, explore_every=2)
+    a = train("cartpole-mo", **kw)
+    b = train("cartpole-mo", env_backend="gym-sync", **kw)
+    assert a.weights == b.weights and a.success_rate == b.success_rate
+    assert [r["success_rate"] for r in a.history] == [r["success_rate"] for r in b.history]
+
+
+def test_a_failing_env_in_a_vector_env_is_named():
+    envs = GymVectorEnvs(_Broken, 3, "broken-task", "sync")
+    try:
+        with pytest.raises(
+            TaskError, match=r"broken-task.*sync vector env step raised RuntimeError: simulator"
+        ):
+            envs.step([0, 1, 0])
+    finally:
+        envs.close()
+
+
+def test_bad_backends_are_refused():
+    with pytest.raises(ValueError, match="env_backend must be one of local, gym-sync, gym-async, got 'gpu'"):
+        make_envs(_Broken, 4, "t", backend="gpu")
+    with pytest.raises(ValueError, match="env_workers=1 splits the 'local' backend only"):
+        make_envs(_Broken, 4, "t", workers=1, backend="gym-sync")
+    from morse.trainer.config import TrainConfig
+
+    with pytest.raises(ValueError, match="env_backend must be one of"):
+        TrainConfig(env_backend="vector")

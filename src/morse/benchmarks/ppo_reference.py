@@ -5,9 +5,9 @@
   entropy 0, observation normalisation, 64x64 tanh actor and critic, orthogonal init). Score: mean return of
   the training episodes that finished in the last 10 % of the steps. Resumable: finished (impl, seed) pairs
   in the results file are skipped.
-* ``morse bench throughput``: end-to-end env steps/s of SB3 PPO, our PPO with constant weights, and full
-  MORSE (hypergradient + exploration) on the same layout with 1 torch thread, measured one after another in
-  one process.
+* ``morse bench throughput``: end-to-end env steps/s of SB3 PPO, our PPO with constant weights (our env
+  stepping, an env worker process, Gymnasium's Sync/AsyncVectorEnv), and full MORSE (hypergradient +
+  exploration) on the same layout with 1 torch thread, measured one after another in one process.
 """
 
 from __future__ import annotations
@@ -207,7 +207,11 @@ def add_throughput_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _time_morse(
-    method: str, epochs: int, env_workers: int = 0, task_name: str = "hopper-default-reward"
+    method: str,
+    epochs: int,
+    env_workers: int = 0,
+    task_name: str = "hopper-default-reward",
+    env_backend: str = "local",
 ) -> dict[str, float]:
     """Env steps/s of ``method`` on standard Hopper-v5 (``hopper-default-reward``) or on ``hopper-hard``
     (the MuJoCo task: 100-step episodes, our terms and success; same PPO layout)."""
@@ -216,7 +220,13 @@ def _time_morse(
 
     hard = task_name == "hopper-hard"
     task = mujoco_task("hopper", "hard") if hard else hopper_default_task()
-    cfg = TrainConfig(**{**_morse_config(10**9, 0, method).to_dict(), "env_workers": env_workers})
+    cfg = TrainConfig(
+        **{
+            **_morse_config(10**9, 0, method).to_dict(),
+            "env_workers": env_workers,
+            "env_backend": env_backend,
+        }
+    )
     if hard:
         cfg = TrainConfig(
             **{
@@ -240,6 +250,7 @@ def _time_morse(
     return {
         "task": task_name,
         "env_workers": env_workers,
+        "env_backend": env_backend,
         "steps_per_s": epochs * cfg.steps_per_epoch / wall,
         "wall_s": wall,
         "epochs": epochs,
@@ -272,6 +283,9 @@ def run_throughput(args: argparse.Namespace) -> int:
         "morse_full": lambda: _time_morse("morse", args.epochs, task_name="hopper-hard"),
         # The same PPO with the second half of the 32 envs stepped in a worker process (second core).
         "morse_ppo_constant_env_worker": lambda: _time_morse("constant", args.epochs, env_workers=1),
+        # The same PPO on Gymnasium's SyncVectorEnv / AsyncVectorEnv (one process per env).
+        "morse_ppo_constant_gym_sync": lambda: _time_morse("constant", args.epochs, env_backend="gym-sync"),
+        "morse_ppo_constant_gym_async": lambda: _time_morse("constant", args.epochs, env_backend="gym-async"),
     }
     rounds: dict[str, list[dict[str, float]]] = {k: [] for k in configs}
     for r in range(args.repeats):
@@ -296,6 +310,8 @@ def run_throughput(args: argparse.Namespace) -> int:
         "speedup_vs_sb3": ratio("morse_ppo_constant", "sb3_ppo"),
         "speedup_vs_sb3_env_worker": ratio("morse_ppo_constant_env_worker", "sb3_ppo"),
         "morse_overhead": ratio("hard_constant", "morse_full") - 1.0,
+        "gym_sync_vs_local": ratio("morse_ppo_constant_gym_sync", "morse_ppo_constant"),
+        "gym_async_vs_local": ratio("morse_ppo_constant_gym_async", "morse_ppo_constant"),
         # The same, from within the morse_full rounds: outer-loop time over the rest of the epoch.
         "morse_overhead_within_run": summarize(
             [x["outer_s"] / (x["wall_s"] - x["outer_s"]) for x in rounds["morse_full"]]

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from morse.inner.stepper import LocalEnvs, make_envs
+from morse.inner.stepper import GymVectorEnvs, LocalEnvs, make_envs
 from morse.inner.storage import EpisodeRecord, RolloutBatch
 from morse.tasks.task import Episode, Task, TaskError, evaluate_term, judge_success
 
@@ -27,7 +27,7 @@ def _env_seed(seed: int, epoch: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, epoch, index]).generate_state(1)[0])
 
 
-def check_spaces(task: Task, env: gym.Env | LocalEnvs) -> None:
+def check_spaces(task: Task, env: gym.Env | LocalEnvs | GymVectorEnvs) -> None:
     """Refuse spaces the learners cannot handle, naming the task and the space."""
     obs_space, act_space = env.observation_space, env.action_space
     if not isinstance(obs_space, gym.spaces.Box):
@@ -63,15 +63,22 @@ class TaskRunner:
             restarts its episodes, so resume is exact only with ``persistent=False`` (the default).
         env_workers: 0 steps every env in this process; 1 steps the second half in a worker process
             (:mod:`morse.inner.stepper`; same results, less wall time when a core is free).
+        env_backend: ``"local"``, ``"gym-sync"`` or ``"gym-async"`` (:func:`morse.inner.stepper.make_envs`).
     """
 
     def __init__(
-        self, task: Task, n_envs: int, seed: int, persistent: bool = False, env_workers: int = 0
+        self,
+        task: Task,
+        n_envs: int,
+        seed: int,
+        persistent: bool = False,
+        env_workers: int = 0,
+        env_backend: str = "local",
     ) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         self.task, self.n_envs, self.seed = task, n_envs, seed
-        self.envs = make_envs(task.make_env, n_envs, task.name, env_workers)
+        self.envs = make_envs(task.make_env, n_envs, task.name, env_workers, env_backend)
         try:
             check_spaces(task, self.envs)
         except TaskError:

@@ -1,11 +1,13 @@
-"""Stepping N environments: all in this process, or the second half in a worker process on another core.
+"""Stepping N environments: all in this process, the second half in a worker process on another core, or
+inside Gymnasium's vector envs.
 
 :class:`LocalEnvs` steps every env in turn. :class:`SplitEnvs` forks one worker that owns envs
 ``[n_local, N)``: at each step the worker's actions go out first, this process steps its own envs while the
 worker steps the others, then the worker's results come back. Each env sees exactly the same calls in the
 same order either way, so a run gives the same numbers with or without the worker; only wall time
 changes (the worker needs a free core: on this 2-core machine it pays off for a single run, not when two
-runs already share the cores).
+runs already share the cores). :class:`GymVectorEnvs` runs the same envs in Gymnasium's ``SyncVectorEnv``
+or ``AsyncVectorEnv`` (``env_backend="gym-sync"`` / ``"gym-async"``), for envs that want them.
 """
 
 from __future__ import annotations
@@ -182,8 +184,92 @@ class SplitEnvs(LocalEnvs):
         self._conn.close()
 
 
-def make_envs(make_env: Callable[[], gym.Env], n_envs: int, name: str, workers: int = 0) -> LocalEnvs:
-    """:class:`LocalEnvs` (``workers = 0``) or :class:`SplitEnvs` (``workers = 1``)."""
+def _info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
+    """Env ``i``'s own info dict out of a vector env's batched infos (``key`` arrays with ``_key`` masks)."""
+    out: dict[str, Any] = {}
+    for key, value in infos.items():
+        if key.startswith("_"):
+            continue
+        if isinstance(value, dict):
+            out[key] = _info_at(value, i)
+        elif infos.get(f"_{key}", np.ones(i + 1, dtype=bool))[i]:
+            v = value[i]
+            out[key] = v.item() if isinstance(v, np.generic) else v
+    return out
+
+
+class GymVectorEnvs:
+    """The envs inside Gymnasium's ``SyncVectorEnv`` (``mode="sync"``) or ``AsyncVectorEnv`` (``"async"``:
+    one process per env), with autoreset disabled: the rollout resets each finished env itself, with its
+    own seed, through ``reset_mask``. Each env sees the same calls as under :class:`LocalEnvs` (without the
+    batched MuJoCo path), so a run gives the same numbers; only wall time changes.
+
+    Args:
+        make_env: Builds one env (with ``"async"`` and a start method other than ``fork`` it must pickle).
+        n_envs: How many.
+        name: Task name, for error messages.
+        mode: ``"sync"`` or ``"async"``.
+    """
+
+    def __init__(self, make_env: Callable[[], gym.Env], n_envs: int, name: str, mode: str = "sync") -> None:
+        from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+        if mode not in ("sync", "async"):
+            raise ValueError(f"vector env mode must be 'sync' or 'async', got {mode!r}")
+        self.name, self.n_envs, self.mode = name, n_envs, mode
+        cls = SyncVectorEnv if mode == "sync" else AsyncVectorEnv
+        try:
+            self.venv = cls([make_env] * n_envs, autoreset_mode=AutoresetMode.DISABLED)
+        except Exception as exc:
+            raise TaskError(
+                f"task {name!r}: building the {mode} vector env raised {type(exc).__name__}: {exc}"
+            ) from exc
+        self.observation_space = self.venv.single_observation_space
+        self.action_space = self.venv.single_action_space
+        # A masked reset needs every env to have an observation already: reset all once (seeds 0..N-1).
+        # The rollout resets each env with its own seed before its first step, so this leaves no trace.
+        self.venv.reset(seed=list(range(n_envs)))
+
+    def step(self, actions: Sequence[Any]) -> list[StepResult]:
+        """Every env steps its action (one ``VectorEnv.step``)."""
+        try:
+            obs, rew, term, trunc, infos = self.venv.step(np.asarray(actions))
+        except Exception as exc:
+            raise TaskError(
+                f"task {self.name!r}: {self.mode} vector env step raised {type(exc).__name__}: {exc}"
+            ) from exc
+        return [
+            (obs[i], float(rew[i]), bool(term[i]), bool(trunc[i]), _info_at(infos, i))
+            for i in range(self.n_envs)
+        ]
+
+    def reset(self, i: int, seed: int | None = None) -> tuple[Any, dict]:
+        mask = np.zeros(self.n_envs, dtype=bool)
+        mask[i] = True
+        seeds: list[int | None] = [None] * self.n_envs
+        seeds[i] = seed
+        obs, infos = self.venv.reset(seed=seeds, options={"reset_mask": mask})
+        return obs[i], _info_at(infos, i)
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+#: ``env_backend`` values: ours (in-process, batched MuJoCo where it applies) or Gymnasium's vector envs.
+BACKENDS = ("local", "gym-sync", "gym-async")
+
+
+def make_envs(
+    make_env: Callable[[], gym.Env], n_envs: int, name: str, workers: int = 0, backend: str = "local"
+) -> LocalEnvs | GymVectorEnvs:
+    """:class:`LocalEnvs` (``workers = 0``), :class:`SplitEnvs` (``workers = 1``) or, with ``backend``
+    ``"gym-sync"`` / ``"gym-async"``, :class:`GymVectorEnvs`."""
     if workers not in (0, 1):
         raise ValueError(f"env_workers must be 0 or 1, got {workers}")
+    if backend not in BACKENDS:
+        raise ValueError(f"env_backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend != "local":
+        if workers:
+            raise ValueError(f"env_workers=1 splits the 'local' backend only, not env_backend={backend!r}")
+        return GymVectorEnvs(make_env, n_envs, name, backend.removeprefix("gym-"))
     return SplitEnvs(make_env, n_envs, name) if workers else LocalEnvs(make_env, n_envs, name)

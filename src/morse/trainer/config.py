@@ -6,6 +6,8 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from morse.inner.stepper import BACKENDS
+
 METHODS = (
     "constant",
     "gradient",
@@ -124,6 +126,9 @@ class TrainConfig:
             (for episodes longer than ``n_steps``); resume then restarts the episodes in progress.
         env_workers: 0 steps every env in this process; 1 steps the second half of the envs in a worker
             process on another core (identical results; faster when a core is free, e.g. a single run).
+        env_backend: ``"local"`` (ours: every env in this process, MuJoCo v5 locomotion stepped as one
+            batch), ``"gym-sync"`` or ``"gym-async"`` (Gymnasium's ``SyncVectorEnv`` / ``AsyncVectorEnv``,
+            one process per env). Identical results; only wall time differs.
     """
 
     task: str = "cartpole-mo"
@@ -161,6 +166,7 @@ class TrainConfig:
     tensorboard: bool = False
     persistent_episodes: bool = False
     env_workers: int = 0
+    env_backend: str = "local"
 
     def __post_init__(self) -> None:
         method_spec(self.method)
@@ -186,6 +192,12 @@ class TrainConfig:
             raise ValueError(f"neumann_damping must be >= 0, got {self.neumann_damping}")
         if self.env_workers not in (0, 1):
             raise ValueError(f"env_workers must be 0 or 1, got {self.env_workers}")
+        if self.env_backend not in BACKENDS:
+            raise ValueError(f"env_backend must be one of {', '.join(BACKENDS)}, got {self.env_backend!r}")
+        if self.env_workers and self.env_backend != "local":
+            raise ValueError(
+                f"env_workers=1 splits the 'local' backend only, not env_backend={self.env_backend!r}"
+            )
         if self.freeze_at_success is not None and not 0.0 < float(self.freeze_at_success) <= 1.0:
             raise ValueError(f"freeze_at_success must be in (0, 1] or None, got {self.freeze_at_success}")
         if not 0.0 <= float(self.jump_floor_below) <= 1.0:
@@ -209,7 +221,7 @@ class TrainConfig:
         return {f.name for f in fields(cls)}
 
     #: Fields that change how a run is executed or logged, never its numbers.
-    EXECUTION_ONLY = ("env_workers", "tensorboard", "checkpoint_every")
+    EXECUTION_ONLY = ("env_workers", "env_backend", "tensorboard", "checkpoint_every")
 
     @classmethod
     def identity(cls, d: dict[str, Any]) -> dict[str, Any]:

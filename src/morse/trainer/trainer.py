@@ -72,7 +72,12 @@ class Trainer:
         torch.manual_seed(config.seed)
         self.rng = np.random.default_rng(config.seed)
         self.runner = TaskRunner(
-            self.task, config.n_envs, config.seed, config.persistent_episodes, config.env_workers
+            self.task,
+            config.n_envs,
+            config.seed,
+            config.persistent_episodes,
+            config.env_workers,
+            config.env_backend,
         )
         self.names = self.task.weight_names
         lo, hi = self.task.bounds
