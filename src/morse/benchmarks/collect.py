@@ -101,7 +101,7 @@ def headline_table(summary: list[dict[str, Any]], sources: list[dict[str, Any]])
     )
 
 
-ABLATIONS = ("wo/ Gradient", "wo/ Performance Metric", "wo/ Novelty Metric", "wo/ Reset Policy")
+ABLATIONS = tuple(m for m in LABELS if m.startswith("wo/ "))  # Sec. 5.2.3, in the order of LABELS
 
 
 def targets_table(
