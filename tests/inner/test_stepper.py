@@ -35,6 +35,26 @@ def test_split_steps_like_local():
         split.close()
 
 
+def _lockstep(plain, other, n: int, seed: int, whole_info: bool) -> int:
+    """Step two sets of ``n`` Hopper envs with the same random actions for 60 steps, resetting each env
+    that ends; every observation, reward and flag must match, and the infos (whole, or ``x_position``).
+    Returns the number of episode ends."""
+    rng = np.random.default_rng(seed)
+    ends = 0
+    for _ in range(60):
+        acts = rng.uniform(-1, 1, (n, 3))
+        a, b = plain.step(acts), other.step(acts)
+        for (o1, r1, t1, u1, i1), (o2, r2, t2, u2, i2) in zip(a, b, strict=True):
+            np.testing.assert_array_equal(o1, o2)
+            assert (r1, t1, u1) == (r2, t2, u2) and i1["x_position"] == i2["x_position"]
+            assert i1 == i2 or not whole_info
+        for i, res in enumerate(a):
+            if res[2] or res[3]:
+                ends += 1
+                np.testing.assert_array_equal(plain.reset(i)[0], other.reset(i)[0])
+    return ends
+
+
 def test_split_mujoco_batches_both_halves_and_matches_one_by_one_stepping():
     make = lambda: gym.make("Hopper-v5", max_episode_steps=25)  # noqa: E731
     plain, split = LocalEnvs(make, 4, "hop", batch=False), SplitEnvs(make, 4, "hop")
@@ -42,21 +62,7 @@ def test_split_mujoco_batches_both_halves_and_matches_one_by_one_stepping():
         assert plain.batched is None and split.batched is not None  # the local half is batched
         for i in range(4):
             np.testing.assert_array_equal(plain.reset(i, seed=i)[0], split.reset(i, seed=i)[0])
-        rng = np.random.default_rng(1)
-        ends = 0
-        for _ in range(60):
-            acts = rng.uniform(-1, 1, (4, 3))
-            a, b = plain.step(acts), split.step(acts)
-            for (o1, r1, t1, u1, i1), (o2, r2, t2, u2, i2) in zip(a, b, strict=True):
-                np.testing.assert_array_equal(o1, o2)
-                assert (r1, t1, u1) == (r2, t2, u2)
-                assert i1["x_position"] == i2["x_position"]
-            for i, res in enumerate(a):
-                if res[2] or res[3]:
-                    ends += 1
-                    plain.reset(i)
-                    split.reset(i)
-        assert ends >= 4  # falls or time-limit ends on both halves were exercised
+        assert _lockstep(plain, split, 4, seed=1, whole_info=False) >= 4  # ends on both halves
     finally:
         plain.close()
         split.close()
@@ -118,20 +124,7 @@ def test_gymnasium_vector_envs_step_like_local(mode):
             (o1, i1), (o2, i2) = plain.reset(i, seed=10 + i), vec.reset(i, seed=10 + i)
             np.testing.assert_array_equal(o1, o2)
             assert i1 == i2
-        rng = np.random.default_rng(2)
-        ends = 0
-        for _ in range(60):
-            acts = rng.uniform(-1, 1, (3, 3))
-            a, b = plain.step(acts), vec.step(acts)
-            for (o1, r1, t1, u1, i1), (o2, r2, t2, u2, i2) in zip(a, b, strict=True):
-                np.testing.assert_array_equal(o1, o2)
-                assert (r1, t1, u1) == (r2, t2, u2) and i1 == i2 and set(i1) >= {"x_position"}
-            for i, res in enumerate(a):
-                if res[2] or res[3]:
-                    ends += 1
-                    (o1, _), (o2, _) = plain.reset(i), vec.reset(i)
-                    np.testing.assert_array_equal(o1, o2)
-        assert ends >= 3
+        assert _lockstep(plain, vec, 3, seed=2, whole_info=True) >= 3
     finally:
         plain.close()
         vec.close()
