@@ -192,7 +192,7 @@ def _info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
             continue
         if isinstance(value, dict):
             out[key] = _info_at(value, i)
-        elif infos.get(f"_{key}", np.ones(i + 1, dtype=bool))[i]:
+        elif (mask := infos.get(f"_{key}")) is None or mask[i]:
             v = value[i]
             out[key] = v.item() if isinstance(v, np.generic) else v
     return out
@@ -259,17 +259,22 @@ class GymVectorEnvs:
 BACKENDS = ("local", "gym-sync", "gym-async")
 
 
+def check_stepping(workers: int, backend: str) -> None:
+    """Refuse an ``env_workers`` / ``env_backend`` pair :func:`make_envs` cannot build (names the value)."""
+    if workers not in (0, 1):
+        raise ValueError(f"env_workers must be 0 or 1, got {workers}")
+    if backend not in BACKENDS:
+        raise ValueError(f"env_backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if workers and backend != "local":
+        raise ValueError(f"env_workers=1 splits the 'local' backend only, not env_backend={backend!r}")
+
+
 def make_envs(
     make_env: Callable[[], gym.Env], n_envs: int, name: str, workers: int = 0, backend: str = "local"
 ) -> LocalEnvs | GymVectorEnvs:
     """:class:`LocalEnvs` (``workers = 0``), :class:`SplitEnvs` (``workers = 1``) or, with ``backend``
     ``"gym-sync"`` / ``"gym-async"``, :class:`GymVectorEnvs`."""
-    if workers not in (0, 1):
-        raise ValueError(f"env_workers must be 0 or 1, got {workers}")
-    if backend not in BACKENDS:
-        raise ValueError(f"env_backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    check_stepping(workers, backend)
     if backend != "local":
-        if workers:
-            raise ValueError(f"env_workers=1 splits the 'local' backend only, not env_backend={backend!r}")
         return GymVectorEnvs(make_env, n_envs, name, backend.removeprefix("gym-"))
     return SplitEnvs(make_env, n_envs, name) if workers else LocalEnvs(make_env, n_envs, name)

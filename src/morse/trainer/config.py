@@ -6,7 +6,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from morse.inner.stepper import BACKENDS
+from morse.inner.stepper import check_stepping
 
 METHODS = (
     "constant",
@@ -190,14 +190,7 @@ class TrainConfig:
             )
         if self.neumann_damping < 0:
             raise ValueError(f"neumann_damping must be >= 0, got {self.neumann_damping}")
-        if self.env_workers not in (0, 1):
-            raise ValueError(f"env_workers must be 0 or 1, got {self.env_workers}")
-        if self.env_backend not in BACKENDS:
-            raise ValueError(f"env_backend must be one of {', '.join(BACKENDS)}, got {self.env_backend!r}")
-        if self.env_workers and self.env_backend != "local":
-            raise ValueError(
-                f"env_workers=1 splits the 'local' backend only, not env_backend={self.env_backend!r}"
-            )
+        check_stepping(self.env_workers, self.env_backend)
         if self.freeze_at_success is not None and not 0.0 < float(self.freeze_at_success) <= 1.0:
             raise ValueError(f"freeze_at_success must be in (0, 1] or None, got {self.freeze_at_success}")
         if not 0.0 <= float(self.jump_floor_below) <= 1.0:
