@@ -8,7 +8,7 @@ import json
 from morse.cli import main
 
 
-def test_tiny_cartpole_experiment(tmp_path, capsys):
+def test_tiny_cartpole_experiment(tmp_path, capsys, clean_commit):
     args = ["experiment", "cartpole", "--seeds", "2", "--methods", "Constant", "MORSE", "Grid search"]
     args += ["--steps", "2000", "--grid", "0.5", "--workers", "1"]
     args += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
@@ -32,6 +32,7 @@ def test_tiny_cartpole_experiment(tmp_path, capsys):
     assert all(s["n"] == 2 and len(s["ci95"]) == 2 for s in summary.values())
     table = (tmp_path / "out" / "table.md").read_text()
     assert "1 constant-weight point (" in table and data["command"] in table
+    assert f"Provenance: commit(s) `{clean_commit[:12]}`; code hash(es) `{data['code_hash']}`." in table
     assert (tmp_path / "out" / "success_curves.png").stat().st_size > 0
     capsys.readouterr()
 

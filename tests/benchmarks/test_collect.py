@@ -84,3 +84,52 @@ def test_collect_refuses_ambiguous_input(tmp_path):
         collect([(one, "walker2d")])
     with pytest.raises(FileNotFoundError, match="no results file"):
         collect([(str(tmp_path / "nope.json"), "hopper")])
+
+
+def test_collect_refuses_dirty_and_mixed_rows_unless_allowed(tmp_path):
+    clean = [_row("hopper", "hard", "MORSE", s, 1.0) | {"code_hash": "aaaaaaaaaaaa"} for s in range(2)]
+    dirty = _write(tmp_path / "d" / "results.json", [clean[0], clean[1] | {"commit": "abc1234def-dirty"}])
+    with pytest.raises(ValueError) as info:
+        collect([(dirty, "hopper")])
+    msg = str(info.value)
+    assert "uncommitted code (commit abc1234def-dirty)" in msg and f"{dirty}: hopper/hard/MORSE/s1" in msg
+    a = _write(tmp_path / "a" / "results.json", clean)
+    b = _write(
+        tmp_path / "b" / "results.json",
+        [_row("walker2d", "hard", "MORSE", 0, 0.5) | {"code_hash": "bbbbbbbbbbbb"}],
+    )
+    with pytest.raises(ValueError) as info:
+        collect([(a, "hopper"), (b, "walker2d")])
+    msg = str(info.value)
+    assert "several code hashes: aaaaaaaaaaaa (2: " in msg and f"bbbbbbbbbbbb (1: {b}: walker2d/hard" in msg
+    # Rows from before code hashes: their commits must agree.
+    old = _write(
+        tmp_path / "o" / "results.json", [_row("walker2d", "hard", "MORSE", 0, 0.5) | {"commit": "f00"}]
+    )
+    with pytest.raises(ValueError, match=r"several commits \(1 without a code hash"):
+        collect([(a, "hopper"), (old, "walker2d")])
+    out = tmp_path / "out"
+    args = ["experiment", "collect", "--take", a, "hopper", "--take", b, "walker2d", "--out", str(out)]
+    assert main(args) == 2  # refused, nothing written
+    assert not (out / "results.json").exists()
+    assert main([*args, "--allow-mixed"]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert data["provenance"]["mixed"] and data["provenance"]["code_hashes"] == [
+        "aaaaaaaaaaaa",
+        "bbbbbbbbbbbb",
+    ]
+    assert [s["code_hashes"] for s in data["sources"]] == [["aaaaaaaaaaaa"], ["bbbbbbbbbbbb"]]
+    assert "**Mixed provenance (--allow-mixed): not a headline table**" in (out / "headline.md").read_text()
+    assert "**Mixed provenance" in (out / "table.md").read_text()
+
+
+def test_collect_of_one_code_states_it(tmp_path):
+    rows = [_row("hopper", "hard", "MORSE", s, 1.0) | {"code_hash": "aaaaaaaaaaaa"} for s in range(2)]
+    a = _write(tmp_path / "a" / "results.json", rows)
+    out = tmp_path / "out"
+    assert main(["experiment", "collect", "--take", a, "hopper", "--out", str(out)]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert data["code_hash"] and not data["provenance"]["mixed"] and data["versions"] is None  # not in file
+    md = (out / "headline.md").read_text()
+    assert "Provenance: commit(s) `abc1234def`; code hash(es) `aaaaaaaaaaaa`." in md
+    assert "code hashes aaaaaaaaaaaa" in md

@@ -168,3 +168,87 @@ def test_a_killed_worker_is_recorded_and_the_others_run(tmp_path):
     assert "success_rate" in rows["fine"] and "error" not in rows["fine"]
     assert rows["killed"]["error"].startswith("WorkerDied: the worker of job 0")
     assert "killed by SIGKILL" in rows["killed"]["error"] and rows["killed"]["seed"] == 0
+
+
+def test_rows_carry_the_code_hash_and_the_file_the_versions(tmp_path):
+    from morse.utils.provenance import code_hash
+
+    res = tmp_path / "results.json"
+    run_experiment([_spec("a", 0)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None)
+    data = json.loads(res.read_text())
+    assert data["code_hash"] == code_hash() and data["versions"]["torch"] and data["versions"]["numpy"]
+    row = data["runs"][0]
+    assert row["code_hash"] == code_hash() and row["commit"] == data["commit"]
+    assert "versions" not in row  # once, at the top level
+
+
+def _foreign_file(res, **fields):
+    row = {"key": "old", "method": "Constant", "seed": 0, "success_rate": 0.5, "commit": "c0", **fields}
+    res.write_text(json.dumps({"command": "c", "runs": [row], "summary": []}))
+
+
+def test_rows_of_other_code_are_refused_unless_mixing_is_allowed(tmp_path):
+    res = tmp_path / "results.json"
+    _foreign_file(res, code_hash="0123456789ab")
+    with pytest.raises(ValueError) as info:
+        run_experiment([_spec("a", 0)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None)
+    msg = str(info.value)
+    assert str(res) in msg and "several code hashes" in msg and "0123456789ab (1: old)" in msg
+    assert "--allow-mixed" in msg and "new --out" in msg
+    assert not (tmp_path / "runs").exists()  # refused before anything ran
+    out = run_experiment(
+        [_spec("a", 0)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None, allow_mixed=True
+    )
+    assert [r["key"] for r in out["runs"]] == ["old", "a"]  # the other code's row kept, not re-run
+    # A finished row that this command re-runs anyway (other overrides) is no conflict.
+    _foreign_file(res, code_hash="0123456789ab", key="a", overrides={"explore_every": 3})
+    out = run_experiment([_spec("a", 0)], res, tmp_path / "runs2", "c", workers=1, log=lambda m: None)
+    assert [r.get("code_hash") for r in out["runs"]] == [out["code_hash"]]
+
+
+def test_rows_without_a_code_hash_are_identified_by_their_commit(tmp_path, monkeypatch):
+    from morse.utils import provenance
+
+    res = tmp_path / "results.json"
+    _foreign_file(res)  # written before code hashes, at commit c0
+    monkeypatch.setattr(provenance, "git_commit", lambda *a, **k: "c1")
+    with pytest.raises(ValueError, match=r"several commits .*c0 \(1: old\); c1 \(1: \(the rows this command"):
+        run_experiment([_spec("a", 0)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None)
+    monkeypatch.setattr(provenance, "git_commit", lambda *a, **k: "c0-dirty")  # the same commit, edited
+    run_experiment([_spec("a", 0)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None)
+    with pytest.raises(ValueError, match="uncommitted code"):  # for callers whose report refuses it
+        run_experiment(
+            [_spec("b", 1)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None, refuse_dirty=True
+        )
+
+
+def test_other_package_versions_are_refused_unless_allowed(tmp_path):
+    res = tmp_path / "results.json"
+    run_experiment([_spec("a", 0)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None)
+    data = json.loads(res.read_text())
+    data["versions"]["torch"] = "0.0.1"
+    res.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"other package versions \(torch: 0.0.1 -> "):
+        run_experiment([_spec("b", 1)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None)
+    out = run_experiment(
+        [_spec("b", 1)], res, tmp_path / "runs", "c", workers=1, log=lambda m: None, allow_mixed=True
+    )
+    rows = {r["key"]: r for r in out["runs"]}
+    assert out["versions"]["torch"] == "0.0.1" and rows["b"]["versions"]["torch"] != "0.0.1"
+
+
+def test_a_checkpoint_of_other_code_is_set_aside(tmp_path):
+    from morse.benchmarks.experiment import resumable
+    from morse.trainer.api import run_training
+    from morse.trainer.run_dir import RunDir
+
+    cfg = _spec("a", 0).config
+    out = tmp_path / "runs" / "a"
+    run_training(cfg, out, progress=False, stop_after_epochs=1)
+    assert resumable(out, cfg)
+    run = RunDir(out)
+    run.write_config({**run.read_config(), **run.read_provenance(), "code_hash": "0123456789ab"})
+    assert not resumable(out, cfg)
+    assert json.loads((tmp_path / "runs" / "a.stale-0" / "config.json").read_text())["code_hash"] == (
+        "0123456789ab"
+    )

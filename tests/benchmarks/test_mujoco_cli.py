@@ -14,13 +14,15 @@ pytest.importorskip("mujoco")
 TINY = ["--steps", "400", "--workers", "1", "--set", "n_envs=2", "n_steps=100", "eval_episodes=2"]
 
 
-def test_tiny_experiment_writes_the_results_schema_and_skips_finished_runs(tmp_path, capsys):
+def test_tiny_experiment_writes_the_results_schema_and_skips_finished_runs(tmp_path, capsys, clean_commit):
+    from morse.utils.provenance import code_hash
+
     args = ["experiment", "mujoco", "--env", "hopper", "--level", "hard", "--methods", "Oracle", "MORSE"]
     args += ["--seeds", "1", *TINY, "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
     assert main(args) == 0
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     assert data["command"] == "morse " + " ".join(args)
-    assert data["commit"]
+    assert data["commit"] == clean_commit and data["code_hash"] == code_hash() and data["versions"]["mujoco"]
     rows = {r["key"]: r for r in data["runs"]}
     assert set(rows) == {"hopper/easy/Oracle/s0", "hopper/hard/Oracle/s0", "hopper/hard/MORSE/s0"}
     for r in rows.values():
@@ -28,6 +30,7 @@ def test_tiny_experiment_writes_the_results_schema_and_skips_finished_runs(tmp_p
         assert 0.0 <= r["success_rate"] <= 1.0
         assert set(r["final_weights"]) == {"task", "survival", "forward", "ctrl"}
         assert r["overrides"] == {"n_envs": 2, "n_steps": 100, "eval_episodes": 2}
+        assert r["commit"] == clean_commit and r["code_hash"] == code_hash()
     oracle_hard, oracle_easy = rows["hopper/hard/Oracle/s0"], rows["hopper/easy/Oracle/s0"]
     assert oracle_hard["level"] == "hard" and oracle_easy["level"] == "easy"  # run once, reported at both
     assert oracle_hard["success_rate"] == oracle_easy["success_rate"]
@@ -64,7 +67,18 @@ def test_an_unknown_override_is_refused_before_anything_runs(tmp_path, capsys):
     assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()
 
 
-def test_seed_list_runs_exactly_those_seeds(tmp_path, capsys):
+def test_uncommitted_code_is_refused_before_anything_runs(tmp_path, capsys, monkeypatch):
+    from morse.utils import provenance
+
+    monkeypatch.setattr(provenance, "git_commit", lambda *a, **k: "f00-dirty")
+    args = ["experiment", "mujoco", "--env", "hopper", "--methods", "Gradient", "--seeds", "1", *TINY]
+    args += ["--out", str(tmp_path / "out"), "--runs-dir", str(tmp_path / "runs")]
+    assert main(args) == 2
+    assert "uncommitted code (commit f00-dirty)" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_seed_list_runs_exactly_those_seeds(tmp_path, capsys, clean_commit):
     args = ["experiment", "mujoco", "--env", "hopper", "--methods", "Gradient", "--seed-list", "2", *TINY]
     assert main([*args, "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
     data = json.loads((tmp_path / "out" / "results.json").read_text())

@@ -86,3 +86,28 @@ def test_report_only_rewrites_from_results_and_names_a_missing_file(tmp_path, ca
     missing = tmp_path / "nothing"
     assert main(["experiment", "mujoco", "--report-only", "--out", str(missing)]) == 2
     assert str(missing / "results.json") in capsys.readouterr().err
+
+
+def test_report_refuses_dirty_or_mixed_rows_unless_allowed(tmp_path, capsys):
+    from morse.cli import main
+    from morse.utils.io import atomic_write_json
+
+    rng = np.random.default_rng(2)
+    runs = [_run("MORSE", s, rng) | {"commit": "c1", "code_hash": "aaaaaaaaaaaa"} for s in range(2)]
+    runs[1]["commit"] = "c1-dirty"
+    runs += [_run("Gradient", 0, rng) | {"commit": "c1", "code_hash": "bbbbbbbbbbbb"}]
+    summary = summarize_by(["env", "level", "method"])(runs)
+    atomic_write_json(tmp_path / "results.json", {"command": "t", "runs": runs, "summary": summary})
+    assert main(["experiment", "mujoco", "--report-only", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert (
+        str(tmp_path / "results.json") in err
+        and "uncommitted code (commit c1-dirty): hopper/hard/MORSE/s1" in err
+    )
+    assert (
+        "several code hashes: aaaaaaaaaaaa (2: " in err and "bbbbbbbbbbbb (1: hopper/hard/Gradient/s0)" in err
+    )
+    assert not (tmp_path / "table.md").exists()
+    assert main(["experiment", "mujoco", "--report-only", "--allow-mixed", "--out", str(tmp_path)]) == 0
+    assert "**Mixed provenance (--allow-mixed)" in (tmp_path / "table.md").read_text()
+    assert json.loads((tmp_path / "paired.json").read_text())["rows"]["mixed"] is True

@@ -62,6 +62,7 @@ def test_cli_writes_results_and_table(tmp_path):
     assert [s["trials"] for s in data["summary"]] == [1, 2]
     assert {"mean", "std", "ci95", "n", "env_steps"} <= set(data["summary"][0])
     assert data["runs"][0]["settings"]["overrides"] == {"n_envs": 2, "n_steps": 20, "eval_episodes": 2}
+    assert data["runs"][0]["code_hash"] == data["code_hash"] and data["versions"]["mujoco"]
     table = (tmp_path / "out" / "table.md").read_text()
     assert "Optuna TPE" in table and "| hopper | hard | 2 | 80 |" in table
     # A second call finds the sweep finished and runs nothing.
@@ -100,3 +101,19 @@ def test_comparison_keeps_budgets_apart():
     assert "| hopper | hard | MORSE, 1.0M steps | 0/1 | - |" in lines
     assert "| hopper | hard | MORSE, 2.0M steps | 1/1 | 1,500,000 |" in lines
     assert not any("halfcheetah" in line for line in lines)
+
+
+def test_a_sweep_of_other_code_is_not_resumed(tmp_path):
+    from morse.utils.provenance import code_hash
+
+    args = _args(tmp_path, 1)
+    row = run_sweep(args, seed=0)
+    assert row["trials"][0]["code_hash"] == code_hash()
+    state = tmp_path / "runs" / "hopper_hard_s0" / "sweep_state.json"
+    data = json.loads(state.read_text())
+    data["trials"][0]["code_hash"] = "0123456789ab"
+    state.write_text(json.dumps(data))
+    with pytest.raises(
+        ValueError, match=rf"trial 0 was made by code_hash 0123456789ab, this code is {code_hash()}"
+    ):
+        run_sweep({**args, "trials": 2}, seed=0)

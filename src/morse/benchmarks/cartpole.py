@@ -3,6 +3,10 @@
 Also a constant-weight grid search as the practitioner's reference: every point of a grid over the four
 weights is trained once (seed 0); the best point is then retrained with every seed, and that retraining is
 the "Grid search" row (the best raw grid value is optimistic: it is a max over noisy runs).
+
+Like the MuJoCo report, the table refuses rows of mixed or unrecorded provenance
+(:func:`morse.utils.provenance.check_rows`) unless ``--allow-mixed`` (then it says so), and a run of
+uncommitted code or into a results file of other code is refused before anything trains.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from typing import Any
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment
 from morse.envs.cartpole_mo import cartpole_mo_task
 from morse.trainer.config import TrainConfig
+from morse.utils import provenance
 from morse.utils.io import atomic_write_text, command_line
 from morse.utils.stats import summarize
 
@@ -38,6 +43,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/cartpole")
     p.add_argument("--runs-dir", default="runs/experiments/cartpole")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="accept rows of several code hashes / commits or of uncommitted (-dirty) code in one results "
+        "file and its table (which then says it is mixed: not a headline table)",
+    )
 
 
 def _config(method: str, seed: int, steps: int, init: dict[str, float] | None = None) -> TrainConfig:
@@ -76,7 +87,15 @@ def run(args: argparse.Namespace) -> int:
     ]
     extra = {"task": "cartpole-mo", "steps": args.steps, "seeds": args.seeds}
     data = run_experiment(
-        specs, results, args.runs_dir, command, args.workers, summarize_fn=_summary, extra=extra
+        specs,
+        results,
+        args.runs_dir,
+        command,
+        args.workers,
+        summarize_fn=_summary,
+        extra=extra,
+        allow_mixed=args.allow_mixed,
+        refuse_dirty=True,
     )
     if grid_points:
         grid_runs = [r for r in data["runs"] if r["method"] == "grid-point"]
@@ -97,9 +116,17 @@ def run(args: argparse.Namespace) -> int:
             for s in range(args.seeds)
         ]
         data = run_experiment(
-            specs2, results, args.runs_dir, command, args.workers, summarize_fn=_summary, extra=extra
+            specs2,
+            results,
+            args.runs_dir,
+            command,
+            args.workers,
+            summarize_fn=_summary,
+            extra=extra,
+            allow_mixed=args.allow_mixed,
+            refuse_dirty=True,
         )
-    write_report(data, out)
+    write_report(data, out, args.allow_mixed)
     print((out / "table.md").read_text())
     return 0
 
@@ -114,12 +141,25 @@ def _summary(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def write_report(data: dict[str, Any], out: Path) -> None:
-    """``table.md`` and ``success_curves.png`` from the results dict."""
+def write_report(data: dict[str, Any], out: Path, allow_mixed: bool = False) -> None:
+    """``table.md`` and ``success_curves.png`` from the results dict.
+
+    Raises:
+        ValueError: Rows of mixed or unrecorded provenance (:func:`morse.utils.provenance.check_rows`)
+            without ``allow_mixed``: nothing is written.
+    """
+    rows_from = provenance.check_rows(
+        [r for r in data["runs"] if "error" not in r],
+        str(out / "results.json"),
+        allow_mixed,
+        hint="Re-run them at one clean commit, or pass --allow-mixed for a table marked mixed",
+    )
     lines = [
         f"# Multi-objective CartPole ({data.get('steps')} env steps per run, REINFORCE inner loop)",
         "",
         f"Command: `{data['command']}` at commit `{data['commit']}`.",
+        "",
+        provenance.describe(rows_from),
         "",
         "| Method | success rate (mean) | 95 % CI | std | n |",
         "|---|---|---|---|---|",
@@ -157,7 +197,7 @@ def _plot(data: dict[str, Any], path: Path) -> None:
     plot_success_curves(groups, path, "cartpole-mo: mean +- std over seeds")
 
 
-def report_only(out: str | Path) -> None:
+def report_only(out: str | Path, allow_mixed: bool = False) -> None:
     """Rewrite table and figure from an existing results file."""
     out = Path(out)
-    write_report(load_results(out / "results.json"), out)
+    write_report(load_results(out / "results.json"), out, allow_mixed)

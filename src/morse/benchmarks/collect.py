@@ -6,6 +6,11 @@ refuses an env whose rows were run at more than one budget, an env taken twice a
 seed) that appears twice, and writes ``results.json`` (the schema of ``morse experiment mujoco``, with
 ``sources`` and ``budgets`` added), the full report of :func:`morse.benchmarks.mujoco.write_report`, and
 ``headline.md``: one line per env and level, one column per method (mean, bootstrap 95 % CI, n).
+
+A headline table is made by one code: the taken rows must pass :func:`morse.utils.provenance.check_rows`
+(no ``-dirty`` commit; one known code hash; one commit among rows written before code hashes were
+recorded, which count as unknown). Otherwise the command refuses, naming the files, rows and hashes, unless
+``--allow-mixed`` is given; the report then says it is mixed.
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ from morse.benchmarks.experiment import load_results, summarize_by
 from morse.benchmarks.markdown import captioned_table
 from morse.benchmarks.mujoco import LABELS, write_report
 from morse.benchmarks.paired import paired_stats
-from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit
+from morse.utils import provenance
+from morse.utils.io import atomic_write_json, atomic_write_text, command_line
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,15 +37,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the rows of ENV in results file FILE (repeat once per env)",
     )
     p.add_argument("--out", required=True, help="folder for results.json, table.md, headline.md, figures")
+    p.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="accept rows of several code hashes / commits or of uncommitted (-dirty) code "
+        "(the report then says it is mixed: not a headline table)",
+    )
 
 
-def collect(takes: list[tuple[str, str]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """The finished rows of each ``(file, env)`` and one source record per take.
+def collect(
+    takes: list[tuple[str, str]], allow_mixed: bool = False
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The finished rows of each ``(file, env)`` and one source record per take (``file``, ``env``,
+    ``env_steps``, ``commits``, ``code_hashes``, the file's ``versions``).
+
+    Args:
+        takes: ``(results file, env)`` pairs.
+        allow_mixed: Accept rows of mixed or unrecorded provenance (see the module docstring).
 
     Raises:
         FileNotFoundError: A file that does not exist.
         ValueError: An env taken twice, a take with no finished rows, an env whose rows differ in
-            ``env_steps`` (names the budgets found), or a (env, level, method, seed) seen twice.
+            ``env_steps`` (names the budgets found), a (env, level, method, seed) seen twice, or (without
+            ``allow_mixed``) rows of mixed provenance (names the files, rows, commits and hashes).
     """
     runs: list[dict[str, Any]] = []
     sources: list[dict[str, Any]] = []
@@ -50,7 +70,8 @@ def collect(takes: list[tuple[str, str]]) -> tuple[list[dict[str, Any]], list[di
             raise FileNotFoundError(f"--take {file} {env}: no results file {file}")
         if any(s["env"] == env for s in sources):
             raise ValueError(f"--take: env {env!r} taken twice (one budget per env)")
-        rows = [r for r in load_results(path)["runs"] if r.get("env") == env and "error" not in r]
+        data = load_results(path)
+        rows = [r for r in data["runs"] if r.get("env") == env and "error" not in r]
         if not rows:
             raise ValueError(f"--take {file} {env}: no finished rows of env {env!r} in {file}")
         budgets = sorted({int(r["env_steps"]) for r in rows})
@@ -63,8 +84,31 @@ def collect(takes: list[tuple[str, str]]) -> tuple[list[dict[str, Any]], list[di
             seen.add(key)
         runs += rows
         commits = sorted({str(r.get("commit", "?"))[:7] for r in rows})
-        sources.append({"file": str(path), "env": env, "env_steps": budgets[0], "commits": commits})
+        hashes = sorted({str(r.get("code_hash", "unknown")) for r in rows})
+        sources.append(
+            {
+                "file": str(path),
+                "env": env,
+                "env_steps": budgets[0],
+                "commits": commits,
+                "code_hashes": hashes,
+                "versions": data.get("versions"),
+            }
+        )
+    provenance.check_rows(
+        _tagged(runs, sources),
+        "morse experiment collect",
+        allow_mixed,
+        hint="A headline table is made at one clean commit: re-run the rows at one commit, or pass "
+        "--allow-mixed for a report marked mixed",
+    )
     return runs, sources
+
+
+def _tagged(runs: list[dict[str, Any]], sources: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``runs`` keyed ``FILE: KEY`` (for an error that names the file of each row)."""
+    files = {s["env"]: s["file"] for s in sources}
+    return [{**r, "key": f"{files.get(r.get('env'), '?')}: {r.get('key', '?')}"} for r in runs]
 
 
 def _short(steps: int) -> str:
@@ -156,22 +200,29 @@ def targets_table(
 
 
 def run(args: argparse.Namespace) -> int:
-    runs, sources = collect([tuple(t) for t in args.take])
+    runs, sources = collect([tuple(t) for t in args.take], args.allow_mixed)
+    rows_from = provenance.check_rows(_tagged(runs, sources), "morse experiment collect", allow_mixed=True)
+    versions = [s["versions"] for s in sources]
     out, command = Path(args.out), command_line(args)
     data = {
         "command": command,
-        "commit": git_commit(),
+        **provenance.current(),
+        "provenance": rows_from,
+        # The package versions of the rows, when every source file recorded the same (else per source).
+        "versions": versions[0] if versions and all(v == versions[0] for v in versions) else None,
         "sources": sources,
         "budgets": {s["env"]: s["env_steps"] for s in sources},
         "runs": runs,
         "summary": summarize_by(["env", "level", "method"])(runs),
     }
     atomic_write_json(out / "results.json", data, indent=None)
-    write_report(data, out, command)
-    lines = ["# MuJoCo headline: one budget per env", *headline_table(data["summary"], sources)]
+    write_report(data, out, command, allow_mixed=True, source="morse experiment collect")  # checked above
+    lines = ["# MuJoCo headline: one budget per env", "", provenance.describe(rows_from)]
+    lines += headline_table(data["summary"], sources)
     lines += [*targets_table(data["summary"], paired_stats(runs), sources), ""]
     lines += [
-        f"- {s['env']}: `{s['file']}`, {_budget(s['env_steps'])}, commits {', '.join(s['commits'])}"
+        f"- {s['env']}: `{s['file']}`, {_budget(s['env_steps'])}, commits {', '.join(s['commits'])}, "
+        f"code hashes {', '.join(s['code_hashes'])}"
         for s in sources
     ]
     lines += ["", f"Command: `{command}`."]

@@ -20,7 +20,8 @@ import numpy as np
 
 from morse.benchmarks.markdown import captioned_table
 from morse.benchmarks.paired import difference_cells, difference_stats
-from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit, read_json
+from morse.utils import provenance
+from morse.utils.io import atomic_write_json, atomic_write_text, command_line, read_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -90,6 +91,8 @@ def compare_runs(base: dict[tuple, dict[str, Any]], new: dict[tuple, dict[str, A
                 "new_overrides": n.get("overrides"),
                 "base_commit": b.get("commit"),
                 "new_commit": n.get("commit"),
+                "base_code_hash": b.get("code_hash"),
+                "new_code_hash": n.get("code_hash"),
             }
         )
     groups = []
@@ -146,7 +149,7 @@ def compare_table(result: dict[str, Any], base: str, new: str) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     base, new, out = Path(args.base), Path(args.new), Path(args.out)
     result = compare_runs(_rows(base), _rows(new))
-    meta = {"command": command_line(args), "commit": git_commit(), "base": str(base), "new": str(new)}
+    meta = {"command": command_line(args), **provenance.current(), "base": str(base), "new": str(new)}
     lines = [*compare_table(result, str(base), str(new)), "", f"Command: `{meta['command']}`."]
     atomic_write_json(out / "compare.json", {**meta, **result})
     atomic_write_text(out / "compare.md", "\n".join(lines) + "\n")

@@ -5,6 +5,16 @@ and a key; ``results.json`` is rewritten atomically after every finished run, an
 in it (with the same config ``overrides``) are skipped. A crashing run is recorded as an error and never
 takes finished results with it. Every write re-reads the file under a lock and merges by key, so two
 experiment processes may append to one results file at the same time without losing each other's rows.
+
+Provenance: every row carries ``commit`` and ``code_hash`` (:mod:`morse.utils.provenance`; the hash is the
+one the run's worker computed), the file carries ``commit``, ``code_hash`` and ``versions`` (of the packages
+that shape numbers) once at the top level. A results file holds the rows of one code: before running
+anything, :func:`run_experiment` refuses (``ValueError`` naming the file, the rows and the hashes) to add
+rows of this code to a file whose finished rows it keeps come from another code hash (or, for rows written
+before code hashes were recorded, another commit), or whose recorded ``versions`` differ from this
+process's; the user writes to a new ``--out`` or passes ``allow_mixed`` (``--allow-mixed``), and then the
+finished rows of the other code are kept and skipped, not re-run. A run directory whose checkpoint another
+code hash made is set aside (like one of another config) and the run starts afresh.
 """
 
 from __future__ import annotations
@@ -19,7 +29,9 @@ from pathlib import Path
 from typing import Any
 
 from morse.trainer.config import TrainConfig
-from morse.utils.io import atomic_write_json, git_commit, read_json
+from morse.trainer.run_dir import RunDir
+from morse.utils import provenance
+from morse.utils.io import atomic_write_json, read_json
 from morse.utils.procs import WorkerDied, imap_processes
 from morse.utils.stats import summarize
 
@@ -90,6 +102,7 @@ def _run_one(spec: RunSpec, run_root: str, commit: str) -> dict[str, Any]:
         "seed": spec.config.seed,
         **spec.meta,
         "commit": commit,
+        "code_hash": res.code_hash,
         "success_rate": res.success_rate,
         "env_steps": res.env_steps,
         "final_weights": res.weights,
@@ -114,11 +127,14 @@ def _total(history: list[dict[str, Any]], key: str) -> float | None:
 
 
 def resumable(out: Path, config: TrainConfig) -> bool:
-    """Whether ``out`` holds a checkpoint of this very config. A checkpoint of another config is set aside
-    (renamed ``<name>.stale-<n>``, never deleted) so that the run starts afresh."""
+    """Whether ``out`` holds a checkpoint of this very config made by this very code (``code_hash`` of its
+    ``config.json``). A checkpoint of another config or code is set aside (renamed ``<name>.stale-<n>``,
+    never deleted) so that the run starts afresh."""
     if not (out / "checkpoint.pt").is_file():
         return False
-    if not config.differences(read_json(out / "config.json")):
+    run = RunDir(out)
+    same_code = run.read_provenance().get("code_hash") == provenance.code_hash()
+    if same_code and not config.differences(run.read_config()):
         return True
     n = 0
     while (dest := out.with_name(f"{out.name}.stale-{n}")).exists():
@@ -165,6 +181,60 @@ def _same_run(row: dict[str, Any], spec: RunSpec) -> bool:
     return "error" not in row and (row.get("overrides") or {}) == (spec.meta.get("overrides") or {})
 
 
+MIXED_HINT = (
+    "Write the rows of this code to a new --out (one results file per code version), or pass --allow-mixed "
+    "to add them anyway (finished rows of the other code are then kept, not re-run, and the reports say "
+    "the table is mixed)"
+)
+
+
+def check_append(
+    path: Path,
+    kept: list[dict[str, Any]],
+    allow_mixed: bool = False,
+    refuse_dirty: bool = False,
+    file_versions: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Before adding rows of this code to the results file ``path``: apply
+    :func:`morse.utils.provenance.check_rows` to its finished rows that stay (``kept``) and a row of this
+    process's ``commit`` / ``code_hash``, and compare the file's ``versions`` with this process's.
+
+    Args:
+        path: The results file (named in the error).
+        kept: Its finished rows that this command keeps.
+        allow_mixed: Accept mixing (``--allow-mixed``).
+        refuse_dirty: Also refuse uncommitted code (for a command whose own report would refuse it).
+        file_versions: The ``versions`` recorded in the file (None: not recorded).
+
+    Returns:
+        The :func:`~morse.utils.provenance.check_rows` summary.
+
+    Raises:
+        ValueError: Mixed provenance without ``allow_mixed``; names the file, the rows and the hashes.
+    """
+    rows = [*kept, {"key": "(the rows this command adds)", **provenance.current()}]
+    if not refuse_dirty:  # uncommitted code is left to the reports; mixing is checked here
+        rows = [{**r, "commit": _clean(r.get("commit"))} for r in rows]
+    where = f"{path} (its {len(kept)} finished rows and the rows this command adds)"
+    summary = provenance.check_rows(rows, where, allow_mixed, hint=MIXED_HINT)
+    now = provenance.package_versions()
+    if kept and file_versions is not None and file_versions != now:
+        diff = ", ".join(
+            f"{k}: {file_versions.get(k)} -> {now.get(k)}"
+            for k in sorted(set(file_versions) | set(now))
+            if file_versions.get(k) != now.get(k)
+        )
+        if not allow_mixed:
+            raise ValueError(f"{path}: its rows were made with other package versions ({diff}). {MIXED_HINT}")
+        summary = {**summary, "mixed": True, "reasons": [*summary["reasons"], f"package versions {diff}"]}
+    return summary
+
+
+def _clean(commit: Any) -> Any:
+    """``commit`` without ``-dirty`` (for a check that leaves uncommitted code to the reports)."""
+    return commit[: -len("-dirty")] if provenance.is_dirty(commit) else commit
+
+
 def run_experiment(
     specs: Iterable[RunSpec],
     results_path: str | Path,
@@ -175,6 +245,8 @@ def run_experiment(
     extra: dict[str, Any] | None = None,
     log: Callable[[str], None] = print,
     aliases: dict[str, tuple[str, dict[str, Any]]] | None = None,
+    allow_mixed: bool = False,
+    refuse_dirty: bool = False,
 ) -> dict[str, Any]:
     """Run every spec not yet in ``results_path``; returns the final results dict.
 
@@ -190,28 +262,50 @@ def run_experiment(
         aliases: ``{key: (source_key, meta)}``: runs that would be bit-identical to another spec's (e.g. the
             Oracle, whose weights do not depend on the level); after the runs, each is written as a copy of
             its source's row with ``meta`` applied and ``same_run_as = source_key``.
+        allow_mixed: Add rows to a file whose finished rows come from other code (see the module
+            docstring); otherwise that is refused before anything runs.
+        refuse_dirty: Refuse to run uncommitted code (``-dirty``) unless ``allow_mixed``: for callers whose
+            report refuses such rows.
+
+    Raises:
+        ValueError: Mixed provenance (:func:`check_append`), before anything runs.
     """
     results_path = Path(results_path)
     specs = list(specs)
-    rows = {r["key"]: r for r in load_results(results_path)["runs"]}
+    existing = load_results(results_path)
+    rows = {r["key"]: r for r in existing["runs"]}
     todo = [s for s in specs if not (s.key in rows and _same_run(rows[s.key], s))]
+    redo = {s.key for s in todo} | set(aliases or {})
+    kept = [r for r in existing["runs"] if "error" not in r and r["key"] not in redo]
+    file_versions = existing.get("versions")
+    check_append(results_path, kept, allow_mixed, refuse_dirty, file_versions)
     summarize_fn = summarize_fn or summarize_by(["method"])
     log(f"{len(specs) - len(todo)} runs already finished, {len(todo)} to go -> {results_path}")
 
-    commit = git_commit()  # the code this invocation runs, taken once at launch (each run row has its own)
+    # The code this invocation runs, taken once at launch (each run row has its own).
+    here = provenance.current()
+    commit = here["commit"]
+    versions = provenance.package_versions()
+    top_versions = file_versions if (kept and file_versions is not None) else versions
 
     def build(runs: list[dict[str, Any]]) -> dict[str, Any]:
         ok = [r for r in runs if "error" not in r]  # error rows stay in the file until their run succeeds
         return {
             "command": command,
             "commit": commit,
+            "code_hash": here["code_hash"],
+            "versions": top_versions,
             **(extra or {}),
             "runs": runs,
             "summary": summarize_fn(ok),
         }
 
     def write(new_row: dict[str, Any] | None) -> dict[str, Any]:
-        return merge_row(results_path, None if new_row is None else {**new_row, "command": command}, build)
+        if new_row is None:
+            return merge_row(results_path, None, build)
+        # Rows of other package versions than the file's (only with allow_mixed) carry their own.
+        mine = {"versions": versions} if versions != top_versions else {}
+        return merge_row(results_path, {**new_row, **mine, "command": command}, build)
 
     out = write(None)
     args = [(s, str(run_root), commit) for s in todo]

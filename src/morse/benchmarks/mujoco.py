@@ -3,6 +3,11 @@
 Runs go two at a time through :mod:`morse.benchmarks.experiment` (checkpointed, resumable, finished runs
 skipped) and are appended to ``results/mujoco/results.json`` with every env and level in one file.
 ``--calibrate`` instead trains the Oracle and checks the success thresholds (App. A.2 protocol).
+
+The report refuses rows of mixed or unrecorded provenance (:func:`morse.utils.provenance.check_rows`:
+``-dirty`` commits, several code hashes, several commits among rows without one) unless ``--allow-mixed``,
+and then says so at the top of ``table.md``. Since the report would refuse them, a run of uncommitted code
+or into a results file of other code is refused before anything trains (same flag).
 """
 
 from __future__ import annotations
@@ -21,7 +26,8 @@ from morse.benchmarks.paired import paired_stats, paired_table
 from morse.benchmarks.speed import speed_stats, speed_table
 from morse.benchmarks.timing import overhead_stats, overhead_table
 from morse.trainer.config import TrainConfig
-from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit
+from morse.utils import provenance
+from morse.utils.io import atomic_write_json, atomic_write_text, command_line
 from morse.utils.procs import imap_processes
 
 LABELS = {
@@ -76,13 +82,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="run nothing: rewrite table.md, landing.json and the figures from OUT/results.json",
     )
+    p.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="accept rows of several code hashes / commits or of uncommitted (-dirty) code in one results "
+        "file and its report (which then says it is mixed: not a headline table)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     if args.calibrate:
         return calibrate(args)
     if args.report_only:
-        report_only(args.out, command_line(args))
+        report_only(args.out, command_line(args), args.allow_mixed)
         print((Path(args.out) / "table.md").read_text())
         return 0
     overrides = TrainConfig.parse_overrides(args.set)
@@ -117,8 +129,10 @@ def run(args: argparse.Namespace) -> int:
         args.workers,
         summarize_fn=summarize_by(["env", "level", "method"]),
         aliases=aliases,
+        allow_mixed=args.allow_mixed,
+        refuse_dirty=True,
     )
-    write_report(data, out, command)
+    write_report(data, out, command, args.allow_mixed)
     print((out / "table.md").read_text())
     return 0
 
@@ -237,7 +251,8 @@ def calibrate(args: argparse.Namespace) -> int:
         out,
         {
             "command": command_line(args),
-            "commit": git_commit(),
+            **provenance.current(),
+            "versions": provenance.package_versions(),
             "protocol": "App. A.2: train the Oracle (table weights) "
             "for calibration_steps, roll out 320 episodes; keep each table threshold the Oracle meets in "
             ">= 95 % of surviving episodes, move the others to the 5th percentile of final x / the 95th "
@@ -249,17 +264,39 @@ def calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_report(data: dict[str, Any], out: Path, command: str) -> None:
+def write_report(
+    data: dict[str, Any], out: Path, command: str, allow_mixed: bool = False, source: str | None = None
+) -> None:
     """``table.md`` (one row per env/level/method, with the commits and config overrides of its runs, then
     the paired, landing, env-steps-to-80 % and outer-loop overhead tables), ``paired.json``,
     ``landing.json`` and ``speed.json`` (each recording ``command``, the command that wrote the report,
-    and the commit) and the figures."""
-    meta = {"command": command, "commit": git_commit()}
+    its commit and code hash, and the provenance of the rows) and the figures.
+
+    Args:
+        data: A results dict (``runs``, ``summary``, ``command``).
+        out: The folder written.
+        command: The command writing the report.
+        allow_mixed: Report rows of mixed provenance (the table then says so) instead of refusing.
+        source: Where the rows come from, for the error (default ``out/results.json``).
+
+    Raises:
+        ValueError: Rows of mixed or unrecorded provenance (:func:`morse.utils.provenance.check_rows`)
+            without ``allow_mixed``: nothing is written.
+    """
     runs = [r for r in data["runs"] if "error" not in r]
+    rows_from = provenance.check_rows(
+        runs,
+        source or str(out / "results.json"),
+        allow_mixed,
+        hint="Re-run them at one clean commit, or pass --allow-mixed for a report marked mixed",
+    )
+    meta = {"command": command, **provenance.current(), "rows": rows_from}
     old = "(rows from before per-row commands: see this file's git history)"
     commands = sorted({r.get("command", old) for r in runs}) or [data["command"]]
     lines = [
         "# MuJoCo (PPO inner loop, 100-step episodes)",
+        "",
+        provenance.describe(rows_from),
         "",
         "Commands (each row below lists the commits of its runs):",
         "",
@@ -329,9 +366,9 @@ def _plot_weights(data: dict[str, Any], out: Path) -> None:
         )
 
 
-def report_only(out: str | Path, command: str) -> None:
+def report_only(out: str | Path, command: str, allow_mixed: bool = False) -> None:
     """Rewrite the report of ``out/results.json`` (which must exist) without running anything."""
     out = Path(out)
     if not (out / "results.json").is_file():
         raise FileNotFoundError(f"--report-only: no results file {out / 'results.json'}")
-    write_report(load_results(out / "results.json"), out, command)
+    write_report(load_results(out / "results.json"), out, command, allow_mixed)

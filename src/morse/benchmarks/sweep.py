@@ -10,6 +10,11 @@ stored ones) and the interrupted trial resumes from its checkpoint.
 
 For the comparison with MORSE at equal env steps we record, per sweep, the cumulative env steps after each
 trial and the first cumulative step at which a trial's training success rate (per epoch) reached 80 %.
+
+Provenance: each trial in the state file records its ``code_hash``; resuming a sweep whose finished trials
+another code made is refused (naming the state file and both hashes). Rows carry ``commit`` and
+``code_hash``, the results file ``versions`` at the top level, and adding rows to a file of other code is
+refused before anything runs unless ``--allow-mixed`` (:func:`morse.benchmarks.experiment.check_append`).
 """
 
 from __future__ import annotations
@@ -20,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from morse.benchmarks.experiment import curve_rows, load_results, merge_row, resumable
+from morse.benchmarks.experiment import check_append, curve_rows, load_results, merge_row, resumable
 from morse.benchmarks.speed import first_crossing
 from morse.trainer.config import TrainConfig
-from morse.utils.io import atomic_write_json, atomic_write_text, command_line, git_commit, read_json
+from morse.utils import provenance
+from morse.utils.io import atomic_write_json, atomic_write_text, command_line, read_json
 from morse.utils.procs import imap_processes
 from morse.utils.stats import summarize
 
@@ -48,6 +54,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=["results/mujoco/results.json"],
         help="experiment results files whose runs (same env and level) the report sets beside the sweep; "
         "each method is labelled with its runs' env-step budget",
+    )
+    p.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="add rows to a results file whose rows other code (code hash / commit) made",
     )
 
 
@@ -89,7 +100,14 @@ def run_sweep(args: dict[str, Any], seed: int) -> dict[str, Any]:
     done: list[dict[str, Any]] = read_json(state_path)["trials"] if state_path.is_file() else []
     sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=args["startup_trials"])
     study = optuna.create_study(direction="maximize", sampler=sampler)
+    now = provenance.code_hash()
     for i, t in enumerate(done):  # replay: the sampler's RNG advances as it did the first time
+        if t.get("code_hash", now) != now:  # trials from before code hashes were recorded: unknown
+            raise ValueError(
+                f"{state_path}: trial {i} was made by code_hash {t['code_hash']}, this code is {now}; one "
+                f"sweep is made by one code: delete {root} to start the sweep afresh, or use another "
+                "--runs-dir"
+            )
         trial = study.ask(dists)
         if not np.allclose([trial.params[n] for n in task.weight_names], list(t["weights"].values())):
             raise ValueError(f"{state_path}: trial {i} does not replay (weights {t['weights']}); delete it")
@@ -108,6 +126,7 @@ def run_sweep(args: dict[str, Any], seed: int) -> dict[str, Any]:
                 "success_rate": res.success_rate,
                 "env_steps": res.env_steps,
                 "curve": [row[:2] for row in curve_rows(res.history)],
+                "code_hash": res.code_hash,
             }
         )
         atomic_write_json(state_path, {"trials": done}, indent=None)
@@ -130,7 +149,8 @@ def run_sweep(args: dict[str, Any], seed: int) -> dict[str, Any]:
 
 def _star(a: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     args, seed, commit = a
-    return {**run_sweep(args, seed), "commit": commit, "command": args["command"]}
+    row = run_sweep(args, seed)
+    return {**row, "commit": commit, "code_hash": provenance.code_hash(), "command": args["command"]}
 
 
 def run(ns: argparse.Namespace) -> int:
@@ -151,12 +171,18 @@ def run(ns: argparse.Namespace) -> int:
     path = out / "results.json"
     keep = {"env", "level", "trials", "trial_steps", "startup_trials", "overrides"}
     todo = []
+    existing = load_results(path)
     for seed in range(ns.seeds):
         key = f"{ns.env}/{ns.level}/s{seed}"
-        row = next((r for r in load_results(path)["runs"] if r["key"] == key), None)
+        row = next((r for r in existing["runs"] if r["key"] == key), None)
         if row is None or {k: row.get("settings", {}).get(k) for k in keep} != {k: args[k] for k in keep}:
             todo.append(seed)
-    commit = git_commit()
+    redo = {f"{ns.env}/{ns.level}/s{seed}" for seed in todo}
+    kept = [r for r in existing["runs"] if r["key"] not in redo]
+    check_append(path, kept, ns.allow_mixed, file_versions=existing.get("versions"))
+    here = provenance.current()
+    args["provenance"] = {**here, "versions": provenance.package_versions()}
+    commit = here["commit"]
     print(f"{ns.seeds - len(todo)} sweeps already finished, {len(todo)} to go -> {path}")
     jobs = [(args, s, commit) for s in todo]
     for _, row in imap_processes(_star, jobs, max(1, min(ns.workers, len(todo) or 1))):
@@ -191,7 +217,13 @@ def _results(runs: list[dict[str, Any]], args: dict[str, Any]) -> dict[str, Any]
                     **summarize([r["best_so_far"][k] for r in group]),
                 }
             )
-    return {"command": args["command"], "target": args["target"], "runs": runs, "summary": summary}
+    return {
+        "command": args["command"],
+        **args.get("provenance", {}),
+        "target": args["target"],
+        "runs": runs,
+        "summary": summary,
+    }
 
 
 def write_report(data: dict[str, Any], out: Path, others: list[dict[str, Any]] | None = None) -> None:
@@ -201,8 +233,10 @@ def write_report(data: dict[str, Any], out: Path, others: list[dict[str, Any]] |
         "# Optuna TPE over constant weights (each trial one PPO run)",
         "",
         *(
-            f"- `{c}` (commit `{str(k)[:7]}`)"
-            for c, k in sorted({(r["command"], r["commit"]) for r in data["runs"]})
+            f"- `{c}` (commit `{str(k)[:7]}`, code hash `{h}`)"
+            for c, k, h in sorted(
+                {(r["command"], r["commit"], r.get("code_hash", "unknown")) for r in data["runs"]}
+            )
         ),
         "",
         "| env | level | trials | env steps | best success so far (mean) | 95 % CI | n |",

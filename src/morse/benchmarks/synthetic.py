@@ -37,7 +37,8 @@ import torch
 from morse.benchmarks.baselines import BASELINES, run_baseline
 from morse.benchmarks.landscapes import FAMILIES, make_landscape
 from morse.outer.optimize import optimize
-from morse.utils.io import atomic_write_json, atomic_write_text, git_commit
+from morse.utils import provenance
+from morse.utils.io import atomic_write_json, atomic_write_text
 from morse.utils.stats import summarize
 
 BUDGET = 100
@@ -319,7 +320,8 @@ def run(args: argparse.Namespace) -> int:
     cells = build_cells(results, FAMILIES, function_seeds)
     meta = {
         "command": _command(args),
-        "commit": git_commit(),
+        **provenance.current(),
+        "versions": provenance.package_versions(),
         "budget": BUDGET,
         "wall_s": round(wall, 2),
         "n_functions": size["functions"],

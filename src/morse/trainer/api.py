@@ -16,7 +16,7 @@ from morse.tasks.task import Task
 from morse.trainer.config import TrainConfig
 from morse.trainer.run_dir import RunDir
 from morse.trainer.trainer import Trainer
-from morse.utils.io import git_commit
+from morse.utils import provenance
 
 
 @dataclass
@@ -32,6 +32,8 @@ class TrainResult:
         run_dir: The run directory.
         env_steps: Training environment steps.
         wall_s: Wall time of this call.
+        code_hash: :func:`morse.utils.provenance.code_hash` of the code that ran (every call of a resumed
+            run: resuming under other code is refused).
     """
 
     weights: dict[str, float]
@@ -42,6 +44,7 @@ class TrainResult:
     run_dir: Path
     env_steps: int
     wall_s: float
+    code_hash: str = ""
 
 
 def _tb_writer(run: RunDir, enabled: bool) -> Any:
@@ -78,6 +81,24 @@ def _check_same_config(run: RunDir, config: TrainConfig) -> None:
         raise ValueError(f"cannot resume {run.path}: it was started with another config ({details})")
 
 
+def _check_same_code(run: RunDir, state: dict[str, Any]) -> None:
+    """Resuming under other code would mix two versions of the code in one run: refuse, naming the run
+    directory, both code hashes and what to do. The hash is the checkpoint's (``code_hash``), else
+    ``config.json``'s; a run that recorded neither (made before code hashes were) is refused too."""
+    saved = run.read_provenance()
+    made_by = state.get("code_hash") or saved.get("code_hash")
+    now = provenance.code_hash()
+    if made_by == now:
+        return
+    made = made_by or "unknown (the run predates code hashes)"
+    commit = saved.get("commit", "unknown")
+    raise ValueError(
+        f"cannot resume {run.path}: its checkpoint was made by code_hash {made} (commit {commit}), this code "
+        f"is code_hash {now}; resuming would mix two versions of the code in one run. Start it afresh in a "
+        f"new run directory (e.g. --out {run.path}-{now}), or resume it from a checkout of commit {commit}."
+    )
+
+
 def run_training(
     config: TrainConfig,
     out: str | Path | None = None,
@@ -96,21 +117,29 @@ def run_training(
         progress: Show a progress bar.
         stop_after_epochs: Stop (with a checkpoint) after this many epochs of this call: for tests of
             interruption; the run then is incomplete and returns NaN success.
+
+    Raises:
+        ValueError: ``resume`` of a run directory made under another config or another code hash
+            (:func:`morse.utils.provenance.code_hash`; stored in ``config.json`` and every checkpoint).
     """
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     run = RunDir(out if out is not None else tempfile.mkdtemp(prefix="morse-run-"))
     trainer = Trainer(config, task)
     history: list[dict[str, Any]] = []
+    made_by = {**provenance.current(), "versions": provenance.package_versions()}
+    state = None
     if resume:
         _check_same_config(run, config)
         state = run.load_checkpoint()
         if state is not None:
+            _check_same_code(run, state)
+            state.pop("code_hash", None)
             trainer.load_state_dict(state)
             history = [r for r in run.read_metrics() if r["epoch"] < trainer.epoch]
             run.write_metrics(history)
-    else:
-        run.write_config({**config.to_dict(), "commit": git_commit()})
+    if state is None:  # a fresh run (or a resume with no checkpoint yet: it starts over)
+        run.write_config({**config.to_dict(), **made_by})
         run.write_metrics([])
     writer = _tb_writer(run, config.tensorboard)
     bar = None
@@ -148,7 +177,7 @@ def run_training(
                 or last
                 or (stop_after_epochs and ran >= stop_after_epochs)
             ):
-                run.save_checkpoint(trainer.state_dict())
+                run.save_checkpoint({**trainer.state_dict(), "code_hash": made_by["code_hash"]})
             if stop_after_epochs is not None and ran >= stop_after_epochs and not last:
                 break
     if bar is not None:
@@ -167,6 +196,7 @@ def run_training(
             run.path,
             trainer.log.env_steps,
             time.perf_counter() - t0,
+            made_by["code_hash"],
         )
     returned = trainer.finish()
     best = (
@@ -195,7 +225,7 @@ def run_training(
             "neumann_skips": trainer.log.neumann_skips,
             "frozen_steps": trainer.log.frozen_steps,
             "wall_s": time.perf_counter() - t0,
-            "commit": git_commit(),
+            **made_by,
         }
     )
     trainer.runner.close()
@@ -208,6 +238,7 @@ def run_training(
         run.path,
         trainer.log.env_steps,
         time.perf_counter() - t0,
+        made_by["code_hash"],
     )
 
 

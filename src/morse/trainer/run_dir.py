@@ -3,6 +3,10 @@
 Every file is written atomically (temporary file + rename), so a run killed at any moment leaves the last
 complete checkpoint and metrics that match it; ``--resume`` truncates ``metrics.jsonl`` back to that
 checkpoint before continuing.
+
+``config.json`` holds the :class:`~morse.trainer.config.TrainConfig` fields and the run's provenance
+(:data:`PROVENANCE`: ``commit``, ``code_hash``, ``versions``); :meth:`RunDir.read_config` returns the former,
+:meth:`RunDir.read_provenance` the latter.
 """
 
 from __future__ import annotations
@@ -15,6 +19,9 @@ from typing import Any
 import torch
 
 from morse.utils.io import atomic_write_bytes, atomic_write_json, read_json
+
+#: Keys of ``config.json`` (and ``summary.json``) that record which code made the run, not what it does.
+PROVENANCE = ("commit", "code_hash", "versions")
 
 
 class RunDir:
@@ -36,10 +43,18 @@ class RunDir:
     def write_config(self, config: dict[str, Any]) -> None:
         atomic_write_json(self.config_file, config)
 
-    def read_config(self) -> dict[str, Any]:
+    def _read_config_file(self) -> dict[str, Any]:
         if not self.config_file.is_file():
             raise FileNotFoundError(f"{self.path} is not a run directory: {self.config_file.name} is missing")
         return read_json(self.config_file)
+
+    def read_config(self) -> dict[str, Any]:
+        """The TrainConfig fields of ``config.json`` (its :data:`PROVENANCE` keys left out)."""
+        return {k: v for k, v in self._read_config_file().items() if k not in PROVENANCE}
+
+    def read_provenance(self) -> dict[str, Any]:
+        """The :data:`PROVENANCE` keys of ``config.json`` that it has (none in runs made before them)."""
+        return {k: v for k, v in self._read_config_file().items() if k in PROVENANCE}
 
     def read_metrics(self) -> list[dict[str, Any]]:
         if not self.metrics_file.is_file():
