@@ -37,3 +37,15 @@ def test_categorical_log_prob_and_entropy_match_torch_categorical() -> None:
     ref = actor.dist(obs)
     torch.testing.assert_close(logp, ref.log_prob(actions))
     torch.testing.assert_close(entropy, ref.entropy())
+
+
+def test_mode_is_the_mean_or_the_most_probable_action_and_draws_no_random_numbers() -> None:
+    torch.manual_seed(2)
+    box = Actor(4, gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32))
+    cat = Actor(4, gym.spaces.Discrete(3))
+    obs = torch.randn(5, 4)
+    state = torch.get_rng_state()
+    torch.testing.assert_close(box.mode(obs), box.dist(obs).mean)
+    assert torch.equal(cat.mode(obs), cat.dist(obs).probs.argmax(-1))
+    assert torch.equal(torch.get_rng_state(), state)  # evaluation leaves the training's action stream alone
+    assert box.mode(obs).shape == (5, 2) and cat.mode(obs).shape == (5,)

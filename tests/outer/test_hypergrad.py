@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import pytest
 import torch
 
 from morse.inner.reinforce import Reinforce, ReinforceConfig
 from morse.inner.storage import RolloutBatch
-from morse.outer.hypergrad import implicit_hypergradient, neumann_solve
+from morse.outer.hypergrad import cg_solve, implicit_hypergradient, neumann_solve, solve_inverse
 
 torch.set_default_dtype(torch.float32)
 
@@ -166,11 +168,13 @@ def test_sampled_rollouts_agree_with_finite_differences_on_average():
             dones=torch.ones(1, n_env),
             last_obs=torch.zeros(n_env, 1),
         )
-        batch.advantages = rew - (probs.float() @ R.float()).unsqueeze(0).unsqueeze(0)  # exact baseline
+        batch.values = (probs.float() @ R.float()).expand(1, n_env, 3)  # exact baseline
+        batch.last_values = torch.zeros(n_env, 3)
+        batch.advantages = rew - batch.values
         w = phi0.float().clone().requires_grad_(True)
         hg = implicit_hypergradient(
             lambda th, ph, b=batch: learner.inner_objective(
-                dict(zip(names, th, strict=True)), b, ph[0].expand(1, n_env, 3)
+                dict(zip(names, th, strict=True)), b, ph[0].expand(2, n_env, 3)
             ),
             lambda th, b=batch: learner.task_objective(dict(zip(names, th, strict=True)), b),
             theta,
@@ -182,3 +186,87 @@ def test_sampled_rollouts_agree_with_finite_differences_on_average():
     assert len(grads) > 100
     mean = torch.stack(grads).mean(0)
     assert _cos(mean, fd) > 0.9
+
+
+# --- conjugate-gradient curvatures -----------------------------------------------------------------------
+def test_cg_hessian_solves_the_damped_system_exactly():
+    g = torch.Generator().manual_seed(1)
+    n, m = 6, 3
+    M = torch.randn(n, n, generator=g, dtype=torch.float64)
+    H = M @ M.T / n + 0.5 * torch.eye(n, dtype=torch.float64)
+    B = torch.randn(n, m, generator=g, dtype=torch.float64)
+    c = torch.randn(n, generator=g, dtype=torch.float64)
+    theta = torch.zeros(n, dtype=torch.float64, requires_grad=True)
+    phi = torch.randn(m, generator=g, dtype=torch.float64, requires_grad=True)
+    inner = lambda th, ph: -0.5 * th[0] @ H @ th[0] + th[0] @ B @ ph[0]  # noqa: E731
+    outer = lambda th: c @ th[0]  # noqa: E731
+    sol = cg_solve(inner, outer, [theta], [phi], "hessian", damping=1e-3, cg_iters=50, cg_tol=1e-12,
+                   power_iters=50)  # fmt: skip
+    lam = 1e-3 * float(torch.linalg.eigvalsh(H)[-1])
+    expect = torch.linalg.solve(H + lam * torch.eye(n, dtype=torch.float64), c)
+    assert not sol.skipped
+    torch.testing.assert_close(sol.v[0], expect, rtol=1e-6, atol=1e-9)
+    assert sol.alpha == pytest.approx(lam, rel=1e-6)
+
+
+def test_cg_hessian_stops_at_negative_curvature_instead_of_diverging():
+    h = torch.tensor([2.0, -1.0], dtype=torch.float64)  # A indefinite
+    theta = torch.zeros(2, dtype=torch.float64, requires_grad=True)
+    phi = torch.ones(2, dtype=torch.float64, requires_grad=True)
+    inner = lambda th, ph: -0.5 * (h * th[0] ** 2).sum() + th[0] @ ph[0]  # noqa: E731
+    outer = lambda th: th[0] @ torch.tensor([0.0, 1.0], dtype=torch.float64)  # noqa: E731
+    sol = cg_solve(inner, outer, [theta], [phi], "hessian", damping=0.1)
+    assert not sol.skipped and torch.isfinite(sol.v[0]).all()
+    # g_J lies along the negative direction: the first CG direction already has negative damped curvature.
+    torch.testing.assert_close(sol.v[0], torch.tensor([0.0, 1.0], dtype=torch.float64) / sol.alpha)
+
+
+def test_fisher_of_a_gaussian_policy_matches_its_closed_form():
+    """Linear-Gaussian actor, mean = W x + b: the Fisher w.r.t. (W, b) is E[z z^T] / sigma^2 per action
+    dimension (z = (x, 1)) and 2 per log-std; CG on the KL's Hessian solves (F + lambda I) v = g_J."""
+    from morse.inner.base import mean_kl
+    from morse.inner.policy import Actor
+
+    torch.manual_seed(0)
+    actor = Actor(3, gym.spaces.Box(-1, 1, (2,)), hidden=(), log_std_init=-0.5)
+    obs = torch.randn(50, 3)
+    names = [n for n, _ in actor.named_parameters()]
+    theta = [p for _, p in actor.named_parameters()]
+    kl = lambda th: mean_kl(actor, dict(zip(names, th, strict=True)), obs)  # noqa: E731
+    assert float(kl(theta).detach()) == pytest.approx(0.0, abs=1e-7)
+    c = [torch.randn_like(p) for p in theta]
+    outer = lambda th: sum((a * b).sum() for a, b in zip(c, th, strict=True))  # noqa: E731
+    sol = cg_solve(lambda th, ph: th[0].sum(), outer, theta, [], "fisher", kl=kl, damping=0.05, cg_iters=100,
+                   cg_tol=1e-10, power_iters=100)  # fmt: skip
+    # Closed form, in the actor's parameter order (named_parameters).
+    z = torch.cat([obs, torch.ones(50, 1)], 1).double()
+    zz = z.T @ z / 50 / math.exp(-1.0)  # / sigma^2 with sigma = e^-0.5
+    offsets, i = {}, 0
+    for n, p in zip(names, theta, strict=True):
+        offsets[n], i = i, i + p.numel()
+    f = torch.zeros(i, i, dtype=torch.float64)
+    for d in range(2):  # action dimension d: its weight row and its bias
+        ii = torch.tensor(
+            [offsets["net.0.weight"] + 3 * d + j for j in range(3)] + [offsets["net.0.bias"] + d]
+        )
+        f[ii[:, None], ii[None, :]] = zz
+    for d in range(2):
+        f[offsets["log_std"] + d, offsets["log_std"] + d] = 2.0
+    lam = 0.05 * float(torch.linalg.eigvalsh(f)[-1])
+    g = torch.cat([x.flatten() for x in c]).double()
+    expect = torch.linalg.solve(f + lam * torch.eye(i, dtype=torch.float64), g)
+    got = torch.cat([x.flatten() for x in sol.v]).double()
+    torch.testing.assert_close(got, expect, rtol=1e-3, atol=1e-5)
+
+
+def test_solve_inverse_dispatches_and_refuses_unknown_curvatures():
+    theta = torch.zeros(2, dtype=torch.float64, requires_grad=True)
+    phi = torch.ones(2, dtype=torch.float64, requires_grad=True)
+    inner = lambda th, ph: -0.5 * (th[0] ** 2).sum() + th[0] @ ph[0]  # noqa: E731
+    outer = lambda th: th[0].sum()  # noqa: E731
+    ident = solve_inverse(inner, outer, [theta], [phi], "identity")
+    torch.testing.assert_close(ident.v[0], torch.ones(2, dtype=torch.float64))
+    with pytest.raises(ValueError, match="curvature"):
+        solve_inverse(inner, outer, [theta], [phi], "newton")
+    with pytest.raises(ValueError, match="kl"):
+        solve_inverse(inner, outer, [theta], [phi], "fisher")

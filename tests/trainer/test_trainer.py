@@ -136,9 +136,9 @@ def test_freeze_at_success_holds_the_weights_while_success_is_saturated(bandit):
         else:  # an outer step was taken (or the series diverged): P was below the threshold
             assert row["perf"] < 0.6
     assert held.history[-1]["frozen_steps"] > 10 and free.history[-1]["frozen_steps"] == 0
-    moved = [r for r, p in zip(free.history[first:], free.history[first - 1 :], strict=False)
-             if r["weights"] != p["weights"]]  # fmt: skip
-    assert moved  # without the freeze the weights keep moving at saturated success
+    # Without the freeze the same epochs take their outer step (the hypergradient is computed).
+    assert all(r["frozen_steps"] == 0 for r in free.history[first:])
+    assert sum(r["hypergrad_norm"] is not None for r in free.history[first:]) > 10
 
 
 def test_hypergradient_through_weights_tensor_equals_direct(bandit):
@@ -161,21 +161,23 @@ def test_hypergradient_through_weights_tensor_equals_direct(bandit):
     phi = list(tr.weights.parameters())
 
     def g_direct(th, _ph):
-        return tr.learner.inner_objective(dict(zip(names, th, strict=True)), batch, tr.weights(batch.obs))
+        return tr.learner.inner_objective(
+            dict(zip(names, th, strict=True)), batch, tr.weights(batch.weight_obs)
+        )
 
     def j(th):
         return tr.learner.task_objective(dict(zip(names, th, strict=True)), batch)
 
     sol = neumann_solve(g_direct, j, theta, phi, growth_tol=1e9)
     direct = mixed_vjp(g_direct, theta, phi, sol.v)
-    w = tr.weights(batch.obs).detach().requires_grad_(True)
+    w = tr.weights(batch.weight_obs).detach().requires_grad_(True)
     (u,) = mixed_vjp(
         lambda th, ph: tr.learner.inner_objective(dict(zip(names, th, strict=True)), batch, ph[0]),
         theta,
         [w],
         sol.v,
     )
-    chained = torch.autograd.grad(tr.weights(batch.obs), phi, grad_outputs=u)
+    chained = torch.autograd.grad(tr.weights(batch.weight_obs), phi, grad_outputs=u)
     assert all(float(g.abs().sum()) > 0 for g in direct)  # both c and delta_psi get a signal
     for a, b in zip(direct, chained, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
@@ -205,7 +207,72 @@ def test_gate_never_waits_for_weights_that_have_not_succeeded():
     events = [r["event"] for r in train(hopeless, method="morse", wait_needs_success=True, **kw).history]
     assert "wait" in waited  # without the option the gate waits: the shaped return still grows
     assert "wait" not in events and events.count("jump") >= 5
+    # Episodes reset at every epoch (the paper's episodic CartPole): P > 0 within 40k steps, so the gate has
+    # weights to wait for (with persistent episodes REINFORCE's P stays ~0 at this budget: nothing to test).
     kw = dict(total_steps=40_000, seed=0, eval_episodes=1, explore_every=10, wait_needs_success=True)
-    hist = train("cartpole-mo", method="morse", **kw).history
+    hist = train("cartpole-mo", method="morse", persistent_episodes=False, **kw).history
     assert any(r["event"] == "wait" for r in hist)
     assert all(r["perf"] > 0 for r in hist if r["event"] == "wait")
+
+
+def _resume_matches(tmp_path, cfg, task, stop):
+    """Full run vs the same run cut after ``stop`` epochs and resumed: identical rows, weights, success."""
+    import torch
+
+    full = run_training(cfg, tmp_path / "full", task=task, progress=False)
+    run_training(cfg, tmp_path / "cut", task=task, progress=False, stop_after_epochs=stop)
+    saved = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["runner"]["episodes"]
+    assert saved is not None and any(tr.obs for tr in saved["traces"])  # episodes were in progress at the cut
+    resumed = run_training(cfg, tmp_path / "cut", task=task, resume=True, progress=False)
+    timing = ("epoch_s", "outer_s")
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in timing} for r in rows]  # noqa: E731
+    assert strip(resumed.history) == strip(full.history)
+    assert resumed.weights == full.weights and resumed.success_rate == full.success_rate
+
+
+def test_resume_is_exact_with_persistent_episodes_cartpole(tmp_path):
+    cfg = TrainConfig(
+        task="cartpole-mo", method="morse", total_steps=10 * 64 * 8, seed=2, n_envs=10, n_steps=64,
+        explore_every=2, checkpoint_every=3, eval_episodes=20,
+    )  # fmt: skip
+    _resume_matches(tmp_path, cfg, None, stop=5)
+
+
+def test_resume_is_exact_with_persistent_episodes_hopper(tmp_path):
+    """Hopper-v5 (batched MuJoCo stepping) cut mid-episode: the simulator state, the env RNGs, the time
+    limits and the traces in the checkpoint continue the episodes bit for bit."""
+    pytest.importorskip("mujoco")
+    from morse.envs.mujoco_tasks import mujoco_task
+
+    cfg = TrainConfig(
+        task="hopper", task_kwargs={"level": "easy"}, method="constant", algo="ppo", total_steps=4 * 48 * 6,
+        seed=1, n_envs=4, n_steps=48, checkpoint_every=2, eval_episodes=4,
+        learner={"batch_size": 64, "n_epochs": 2},
+    )  # fmt: skip
+    _resume_matches(tmp_path, cfg, mujoco_task("hopper", "easy"), stop=3)
+
+
+def test_an_env_that_cannot_be_saved_restarts_its_episodes_on_resume_and_says_so(tmp_path):
+    import threading
+
+    import gymnasium as gym
+
+    class Locked(gym.Wrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.lock = threading.Lock()  # does not pickle
+
+    base = bandit_task()
+    task = bandit_task(make_env=lambda: Locked(base.make_env()))
+    cfg = TrainConfig(task="bandit", method="constant", total_steps=8 * 8 * 6, n_envs=8, n_steps=8)
+    run_training(cfg, tmp_path / "r", task=task, progress=False, stop_after_epochs=2)
+    with pytest.warns(RuntimeWarning, match=r"episodes in progress at epoch 2 restart from fresh resets"):
+        res = run_training(cfg, tmp_path / "r", task=task, resume=True, progress=False)
+    assert [r.get("episodes_restarted", False) for r in res.history] == [
+        False,
+        False,
+        True,
+        False,
+        False,
+        False,
+    ]

@@ -70,5 +70,7 @@ def cartpole_mo_task(bounds: tuple[float, float] = (0.0, 1.0)) -> Task:
             "explore_every": 25,
             "total_steps": 200_000,
             "episode_steps": EPISODE_STEPS,
+            # A rollout is exactly one 100-step episode per env: REINFORCE sees whole episodes, none cut.
+            "persistent_episodes": False,
         },
     )

@@ -81,6 +81,13 @@ class Actor(nn.Module):
         lp = d.log_prob(a)
         return a, (lp if self.discrete else lp.sum(-1))
 
+    @torch.no_grad()
+    def mode(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions for a batch ``[N, obs_dim]``: the mean (Box, ``[N, act_dim]``) or the most
+        probable action (Discrete, ``[N]``), as deployed and evaluated (SB3's ``deterministic=True``)."""
+        out = self.net(obs)
+        return out.argmax(-1) if self.discrete else out
+
 
 def functional_log_prob(
     actor: Actor, params: dict[str, torch.Tensor], obs: torch.Tensor, actions: torch.Tensor

@@ -1,10 +1,13 @@
-"""PPO with a K-head critic: one value head and one GAE per reward component (paper Sec. 5.2, App. A.2).
+"""PPO with a K-head critic: one value head per reward component (paper Sec. 5.2, App. A.2).
 
-The shaped advantage is the weighted mix ``sum_k w_k(s) A_k``, differentiable in the weights, so the
-hypergradient of :mod:`morse.outer.hypergrad` works unchanged: ``inner_objective`` is the importance-ratio
-surrogate of that mix minus an L2 penalty, ``task_objective`` the surrogate of ``A_task``.
+Each head regresses its component's return *normalised* by a running per-head mean and standard
+deviation, so every head weighs equally in the shared loss whatever the scale of its term (a term whose
+episode sums are 1000x another's would otherwise own the trunk); values are de-normalised before GAE.
+The policy ascends the GAE of the shaped reward ``w(s_t) . R_t`` with the baseline ``w(s) . V(s)``
+(:func:`morse.inner.base.shaped_gae`), normalised over the whole batch (as rsl-rl does), which is exactly the
+advantage inside ``G`` (``inner_objective``), so the hypergradient sees the update that is made.
 The update itself is CleanRL's: clipped surrogate, optional clipped value loss, entropy bonus, KL and
-clip-fraction logs, per-minibatch advantage normalisation, global gradient-norm clipping.
+clip-fraction logs, global gradient-norm clipping.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from morse.inner.base import SurrogateObjectives, shaped_advantage
+from morse.inner.base import SurrogateObjectives
 from morse.inner.normalize import RunningNorm
 from morse.inner.policy import Actor, Critic, orthogonal_init
 from morse.inner.storage import RolloutBatch, gae
@@ -38,9 +41,11 @@ class PPOConfig:
         vf_coef: Value loss coefficient (App. A.2: 0.5).
         ent_coef: Entropy coefficient (App. A.2: 0).
         max_grad_norm: Global gradient-norm clip (App. A.2: 1.0).
-        normalize_advantage: Normalise the shaped advantage per minibatch.
+        normalize_advantage: Normalise the shaped advantage over the whole batch (in the update and in ``G``).
         normalize_obs: Running observation normalisation.
-        l2: L2 coefficient on the actor inside ``G`` (the hypergradient's inner objective only).
+        normalize_returns: Regress each value head on its return normalised by running statistics.
+        l2: L2 coefficient on the actor, applied by the update and inside ``G`` (0: none, as SB3 and
+            CleanRL).
         hidden: Hidden widths of actor and critic.
         log_std_init: Initial log-std of the Gaussian policy.
     """
@@ -57,7 +62,8 @@ class PPOConfig:
     max_grad_norm: float = 1.0
     normalize_advantage: bool = True
     normalize_obs: bool = True
-    l2: float = 0.25
+    normalize_returns: bool = True
+    l2: float = 0.0
     hidden: tuple[int, ...] = (64, 64)
     log_std_init: float = 0.0
 
@@ -77,6 +83,8 @@ class PPO(SurrogateObjectives):
         self.critic = Critic(obs_dim, k, config.hidden)
         self._init_networks()
         self.obs_norm = RunningNorm(obs_dim) if config.normalize_obs else None
+        self.ret_norm = RunningNorm(k, clip=float("inf")) if config.normalize_returns else None
+        self.gae_lambda = config.gae_lambda
         self.gen = torch.Generator().manual_seed(seed)
         self._make_optimizer()
 
@@ -96,13 +104,29 @@ class PPO(SurrogateObjectives):
         """Policy-space observations (normalised); ``update`` folds them into the running statistics."""
         return obs if self.obs_norm is None else self.obs_norm(obs, update=update)
 
+    def _ret_stats(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-head ``(mean, std)`` of the returns, ``[K]`` each (``(0, 1)`` without return normalisation)."""
+        if self.ret_norm is None:
+            return torch.zeros(self.k), torch.ones(self.k)
+        rn = self.ret_norm
+        return torch.as_tensor(rn.mean, dtype=torch.float32), torch.as_tensor(
+            np.sqrt(rn.var + rn.eps), dtype=torch.float32
+        )
+
+    def values(self, obs: torch.Tensor) -> torch.Tensor:
+        """Per-component values in reward units, ``[..., K]`` (the critic's output de-normalised)."""
+        mean, std = self._ret_stats()
+        return self.critic(obs) * std + mean
+
     @torch.no_grad()
     def prepare(self, batch: RolloutBatch) -> RolloutBatch:
-        batch.values = self.critic(batch.obs)
-        batch.last_values = self.critic(batch.last_obs)
+        batch.values = self.values(batch.obs)
+        batch.last_values = self.values(batch.last_obs)
         batch.advantages, batch.returns = gae(
             batch.rewards, batch.values, batch.dones, batch.last_values, self.cfg.gamma, self.cfg.gae_lambda
         )
+        if self.ret_norm is not None:
+            self.ret_norm.update(batch.returns.reshape(-1, self.k).double().numpy())
         return batch
 
     def update(self, batch: RolloutBatch, w: torch.Tensor) -> dict[str, float]:
@@ -111,10 +135,15 @@ class PPO(SurrogateObjectives):
         obs = batch.obs.reshape(n, -1)
         actions = batch.actions.reshape(n, *batch.actions.shape[2:])
         old_logp = batch.logp.reshape(n)
-        adv_all = shaped_advantage(batch, w.detach()).reshape(n)
-        returns = batch.returns.reshape(n, self.k)
-        old_values = batch.values.reshape(n, self.k)
-        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        adv_all = self.shaped_advantage(batch, w.detach()).reshape(n)
+        # Value targets and old values in the critic's (normalised) units, with the updated statistics.
+        mean, std = self._ret_stats()
+        returns = ((batch.returns - mean) / std).reshape(n, self.k)
+        old_values = ((batch.values - mean) / std).reshape(n, self.k)
+        actor_params = list(self.actor.parameters())
+        params = actor_params + list(self.critic.parameters())
+        # G's L2 is on the per-env sum over T of the surrogate; the loss is a mean over steps: divide by T.
+        l2_coef = 0.5 * cfg.l2 / batch.n_steps
         # Per-minibatch statistics stay tensors until the end (one conversion, not five per minibatch).
         stats: list[torch.Tensor] = []
         for _ in range(cfg.n_epochs):
@@ -125,8 +154,6 @@ class PPO(SurrogateObjectives):
                 log_ratio = logp - old_logp[idx]
                 ratio = log_ratio.exp()
                 adv = adv_all[idx]
-                if cfg.normalize_advantage and len(idx) > 1:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                 pg_loss1 = -adv * ratio
                 pg_loss2 = -adv * torch.clamp(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range)
                 pg_loss = torch.max(pg_loss1, pg_loss2).mean()
@@ -140,6 +167,8 @@ class PPO(SurrogateObjectives):
                     v_loss = torch.max((values - returns[idx]) ** 2, (v_clipped - returns[idx]) ** 2).mean()
                 ent = entropy.mean()
                 loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * ent
+                if l2_coef:
+                    loss = loss + l2_coef * sum((p**2).sum() for p in actor_params)
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
@@ -175,6 +204,7 @@ class PPO(SurrogateObjectives):
             "critic": self.critic.state_dict(),
             "opt": self.opt.state_dict(),
             "obs_norm": None if self.obs_norm is None else self.obs_norm.state_dict(),
+            "ret_norm": None if self.ret_norm is None else self.ret_norm.state_dict(),
             "gen": self.gen.get_state(),
         }
 
@@ -184,4 +214,6 @@ class PPO(SurrogateObjectives):
         self.opt.load_state_dict(state["opt"])
         if self.obs_norm is not None:
             self.obs_norm.load_state_dict(state["obs_norm"])
+        if self.ret_norm is not None:
+            self.ret_norm.load_state_dict(state["ret_norm"])
         self.gen.set_state(state["gen"])

@@ -1,13 +1,25 @@
-"""Steps the task's environments, computes every heuristic term, judges success, fills a RolloutBatch.
+"""Steps the task's environments, computes every heuristic term, judges success, fills a RolloutBatch; and
+evaluates a policy as users measure it.
 
-Every epoch starts from freshly reset environments seeded from ``(seed, epoch, env index)``; episodes still
-running when the rollout ends are cut (bootstrapped by the critic, not judged). This costs at most one
-partial episode per env per epoch and makes the state at an epoch boundary fully determined by the seeds and
-the networks: a checkpoint there resumes bit for bit with no simulator state to save.
+Episodes persist across rollouts by default (as in SB3, CleanRL and rsl-rl): a rollout goes on from where
+the last one stopped, episodes still running at its end are bootstrapped by the critic and finish in a later
+rollout. The first rollout starts from resets seeded from ``(seed, epoch 0, env index)``. A checkpoint saves
+the envs' mid-episode states (:mod:`morse.inner.env_state`: MuJoCo's integration state and RNGs, or the
+pickled env) with the traces of the episodes in progress, so ``--resume`` continues them bit for bit; an env
+that cannot be saved has its episodes restarted on resume (:meth:`TaskRunner.load_state_dict` says so).
+With ``persistent=False`` every rollout restarts every env from ``(seed, epoch, env index)`` and cuts the
+episodes still running (not judged); then a rollout must be at least as long as an episode
+(:meth:`TaskRunner.check_rollout`).
+
+Training-time success (``P``) counts episodes in the order they *started* (:class:`StartOrder`), so short
+episodes are not over-counted. :meth:`TaskRunner.evaluate` scores the deterministic policy on exactly ``n``
+fresh episodes, one per env slot per round (SB3's ``evaluate_policy`` convention), in envs of its own.
 """
 
 from __future__ import annotations
 
+import copy
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -15,16 +27,27 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from morse.inner.episodes import EnvSlots, EpisodeTrace, Key, StartOrder, StepOut
 from morse.inner.stepper import GymVectorEnvs, LocalEnvs, make_envs
 from morse.inner.storage import EpisodeRecord, RolloutBatch
-from morse.tasks.task import Episode, Task, TaskError, evaluate_term, judge_success
+from morse.tasks.task import Task, TaskError
 
 Policy = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+#: ``obs [N, obs_dim] -> actions`` (or ``(actions, logp)``: the first is taken).
+Act = Callable[[torch.Tensor], torch.Tensor | tuple[torch.Tensor, torch.Tensor]]
 ObsTransform = Callable[[np.ndarray, bool], np.ndarray]
+
+#: Evaluation resets are seeded from ``(seed, _EVAL_STREAM, round, slot)``, training from (seed, epoch, i).
+_EVAL_STREAM = 0x4556414C
+_UNKNOWN_LIMIT = 10_000  # steps without a finished episode before warning, for envs with no known limit
 
 
 def _env_seed(seed: int, epoch: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, epoch, index]).generate_state(1)[0])
+
+
+def _eval_seed(seed: int, round_: int, slot: int) -> int:
+    return int(np.random.SeedSequence([seed, _EVAL_STREAM, round_, slot]).generate_state(1)[0])
 
 
 def check_spaces(task: Task, env: gym.Env | LocalEnvs | GymVectorEnvs) -> None:
@@ -41,14 +64,33 @@ def check_spaces(task: Task, env: gym.Env | LocalEnvs | GymVectorEnvs) -> None:
         raise TaskError(f"task {task.name!r}: Box action space must be 1-D, got shape {act_space.shape}")
 
 
-class _Trace:
-    """Per-env buffers of the episode in progress."""
+class _Rollout:
+    """The buffers of one rollout, ``T`` steps of ``N`` envs with ``K`` reward components."""
 
-    def __init__(self, names: list[str]) -> None:
-        self.obs: list[np.ndarray] = []
-        self.actions: list[Any] = []
-        self.infos: list[dict] = []
-        self.terms: dict[str, list[float]] = {n: [] for n in names}
+    def __init__(self, n_steps: int, n: int, obs_dim: int, k: int) -> None:
+        self.obs = np.zeros((n_steps, n, obs_dim), dtype=np.float32)
+        self.rewards = np.zeros((n_steps, n, k), dtype=np.float32)
+        self.dones = np.zeros((n_steps, n), dtype=np.float32)
+        self.actions: list[torch.Tensor] = []
+        self.logp: list[torch.Tensor] = []
+
+    def add(self, t: int, obs: np.ndarray, actions: torch.Tensor, logp: torch.Tensor, out: StepOut) -> None:
+        self.obs[t] = obs
+        self.actions.append(actions)
+        self.logp.append(logp)
+        self.rewards[t, :, 0] = out.success
+        self.rewards[t, :, 1:] = out.terms
+        self.dones[t] = out.done
+
+    def batch(self, last_obs: np.ndarray) -> RolloutBatch:
+        return RolloutBatch(
+            obs=torch.as_tensor(self.obs),
+            actions=torch.stack(self.actions),
+            logp=torch.stack(self.logp),
+            rewards=torch.as_tensor(self.rewards),
+            dones=torch.as_tensor(self.dones),
+            last_obs=torch.as_tensor(last_obs),
+        )
 
 
 class TaskRunner:
@@ -58,12 +100,14 @@ class TaskRunner:
         task: The task.
         n_envs: Parallel environments.
         seed: Base seed of the environments' resets.
-        persistent: Carry episodes across epochs (needed when episodes are longer than a rollout, e.g.
-            standard 1000-step MuJoCo). The simulator state is then not in the checkpoint: a resumed run
-            restarts its episodes, so resume is exact only with ``persistent=False`` (the default).
+        persistent: Carry episodes across rollouts (the default; see the module docstring).
         env_workers: 0 steps every env in this process; 1 steps the second half in a worker process
             (:mod:`morse.inner.stepper`; same results, less wall time when a core is free).
         env_backend: ``"local"``, ``"gym-sync"`` or ``"gym-async"`` (:func:`morse.inner.stepper.make_envs`).
+        n_steps: The rollout length the runner will be asked for; checked by :meth:`check_rollout`.
+
+    Raises:
+        ValueError: ``n_steps`` cannot hold an episode with ``persistent=False``.
     """
 
     def __init__(
@@ -71,156 +115,253 @@ class TaskRunner:
         task: Task,
         n_envs: int,
         seed: int,
-        persistent: bool = False,
+        persistent: bool = True,
         env_workers: int = 0,
         env_backend: str = "local",
+        n_steps: int | None = None,
     ) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-        self.task, self.n_envs, self.seed = task, n_envs, seed
+        self.task, self.n_envs, self.seed, self.persistent = task, n_envs, seed, persistent
+        self._stepping = (env_workers, env_backend)
         self.envs = make_envs(task.make_env, n_envs, task.name, env_workers, env_backend)
         try:
             check_spaces(task, self.envs)
-        except TaskError:
+            self.obs_dim = int(np.prod(self.envs.observation_space.shape))
+            self.action_space = self.envs.action_space
+            self.max_episode_steps, self._limit_source = self._episode_limit()
+            if n_steps is not None:
+                self.check_rollout(n_steps)
+        except (TaskError, ValueError):
             self.envs.close()
             raise
-        self.obs_dim = int(np.prod(self.envs.observation_space.shape))
-        self.action_space = self.envs.action_space
         self.discrete = isinstance(self.action_space, gym.spaces.Discrete)
         self.names = task.term_names
-        self.episodes_done = 0
-        self.persistent = persistent
-        self._carry: tuple[np.ndarray, list[_Trace]] | None = None
+        self.slots = EnvSlots(self.envs, task, self.obs_dim)
+        self.order = StartOrder()
+        self._released: list[tuple[int, EpisodeRecord]] = []
+        self._live = False  # the slots hold episodes in progress (persistent mode, after a rollout)
+        self._last_finish = 0  # step of the last finished episode
+        self._warned = False
+        self._eval: EnvSlots | None = None
 
-    def _obs(self, obs: Any, i: int, step: int) -> np.ndarray:
-        """Flattened float32 observation; NaN/inf stops the run with the env and the step."""
-        arr = np.asarray(obs, dtype=np.float32).reshape(-1)
-        if not np.isfinite(arr).all():
-            raise TaskError(
-                f"task {self.task.name!r}: non-finite observation from env {i} at step {step}: "
-                f"{arr.tolist()[:8]}"
+    # ----------------------------------------------------------------------------------------- checks
+    def _episode_limit(self) -> tuple[int | None, str]:
+        """The longest an episode can last: the env's time limit, else ``Task.defaults['episode_steps']``."""
+        if self.envs.max_episode_steps is not None:
+            return int(self.envs.max_episode_steps), "the env's time limit"
+        if "episode_steps" in self.task.defaults:
+            return int(self.task.defaults["episode_steps"]), "Task.defaults['episode_steps']"
+        return None, "unknown"
+
+    def check_rollout(self, n_steps: int) -> None:
+        """Refuse rollouts that cannot hold an episode when every rollout restarts the envs.
+
+        Raises:
+            ValueError: ``persistent=False`` and episodes may last longer than ``n_steps`` (names both).
+        """
+        limit = self.max_episode_steps
+        if not self.persistent and limit is not None and limit > n_steps:
+            raise ValueError(
+                f"task {self.task.name!r}: episodes last up to {limit} steps ({self._limit_source}) but "
+                f"n_steps={n_steps}; with persistent_episodes=False every rollout restarts the envs, so "
+                f"no episode longer than {n_steps} steps could finish and be judged. Use "
+                f"persistent_episodes=True (the default) or n_steps >= {limit}"
             )
-        return arr
 
-    def _env_actions(self, a: np.ndarray) -> Any:
-        """Actions as the envs take them: ints (Discrete), or clipped to the box once for all envs (Box)."""
-        if self.discrete:
-            return [int(x) for x in a]
-        return np.clip(a, self.action_space.low, self.action_space.high)
+    def _check_progress(self, n_steps: int) -> None:
+        """Warn (once) when no episode has finished for an episode limit's worth of steps."""
+        idle = self.slots.t - self._last_finish
+        limit = self.max_episode_steps or _UNKNOWN_LIMIT
+        if idle >= limit and not self._warned:
+            self._warned = True
+            warnings.warn(
+                f"task {self.task.name!r}: no episode has finished in the last {idle} steps of each env "
+                f"(n_steps={n_steps} per rollout, episode limit {self.max_episode_steps} from "
+                f"{self._limit_source}): R_task never fires and P is never judged. Check the env's time "
+                f"limit or Task.defaults['episode_steps']",
+                RuntimeWarning,
+                stacklevel=3,
+            )
 
-    def close(self) -> None:
-        self.envs.close()
+    # ----------------------------------------------------------------------------------------- training
+    @property
+    def steps(self) -> int:
+        """Steps every training env has taken (the start step of the next rollout)."""
+        return self.slots.t
+
+    @property
+    def episodes_done(self) -> int:
+        return self.slots.episodes_done
+
+    def _start_rollout(self, epoch: int) -> None:
+        """Fresh resets seeded from ``(seed, epoch, i)`` unless the episodes in progress carry on."""
+        if self.persistent and self._live:
+            return
+        for i in range(self.n_envs):
+            self.slots.reset(i, _env_seed(self.seed, epoch, i), f"the reset of epoch {epoch}")
+        self._live = self.persistent
+
+    def _finish(self, out: StepOut) -> list[EpisodeRecord]:
+        """The step's finished episodes: queued for start-order release, returned in finish order."""
+        self.order.add(out.finished)
+        if out.finished:
+            self._last_finish = self.slots.t
+        return [r for _, r in out.finished]
 
     @torch.no_grad()
     def collect(
         self, policy: Policy, n_steps: int, epoch: int, obs_transform: ObsTransform | None = None
     ) -> tuple[RolloutBatch, list[EpisodeRecord]]:
-        """Run ``n_steps`` steps in every env from fresh resets (persistent: from where the last call ended).
+        """Run ``n_steps`` steps in every env (persistent: from where the last call ended).
 
         Args:
             policy: ``obs [N, obs_dim] -> (actions, logp [N])``, on policy-space observations.
             n_steps: T.
-            epoch: Seeds this epoch's resets.
+            epoch: Seeds this epoch's resets (the first rollout's, or every one's with ``persistent=False``).
             obs_transform: ``(raw [N, obs_dim], update) -> policy-space obs`` (e.g. running normalisation,
                 updated at every step); the batch stores its output, terms and success see raw observations.
 
         Returns:
-            The batch and the records of the episodes that finished.
+            The batch and the records of the episodes that finished, in finish order (for logs; ``P``
+            reads :meth:`take_released`).
         """
-        n, k = self.n_envs, len(self.names) + 1
-        if self.persistent and self._carry is not None:
-            obs, traces = self._carry
-        else:
-            obs = np.stack(
-                [
-                    self._obs(self.envs.reset(i, seed=_env_seed(self.seed, epoch, i))[0], i, 0)
-                    for i in range(n)
-                ]
-            )
-            traces = [_Trace(self.names) for _ in range(n)]
-        buf_obs = np.zeros((n_steps, n, self.obs_dim), dtype=np.float32)
-        buf_rew = np.zeros((n_steps, n, k), dtype=np.float32)
-        buf_done = np.zeros((n_steps, n), dtype=np.float32)
-        acts, logps = [], []
+        # A copy always: an identity transform would hand back the slots' array, which the step overwrites.
+        transform = (
+            (lambda o, _u: o.copy())
+            if obs_transform is None
+            else (lambda o, u: np.array(obs_transform(o, u)))
+        )
+        self._start_rollout(epoch)
+        buf = _Rollout(n_steps, self.n_envs, self.obs_dim, len(self.names) + 1)
         records: list[EpisodeRecord] = []
         for t in range(n_steps):
-            pobs = obs if obs_transform is None else obs_transform(obs, True)
-            buf_obs[t] = pobs
-            a_t, logp_t = policy(torch.as_tensor(pobs))
-            acts.append(a_t)
-            logps.append(logp_t)
-            a_np = self._env_actions(a_t.numpy())
-            results = self.envs.step(a_np)
-            for i in range(n):
-                tr = traces[i]
-                act = a_np[i]
-                nxt, _, terminated, truncated, info = results[i]
-                nxt = self._obs(nxt, i, t)
-                where = f"env {i}, step {t} of epoch {epoch}, episode {self.episodes_done}"
-                for j, name in enumerate(self.names):
-                    v = evaluate_term(name, self.task.terms[name], obs[i], act, nxt, info, where)
-                    buf_rew[t, i, j + 1] = v
-                    tr.terms[name].append(v)
-                tr.obs.append(obs[i])
-                tr.actions.append(act)
-                tr.infos.append(info)
-                if terminated or truncated:
-                    ep = Episode(
-                        np.asarray(tr.obs),
-                        np.asarray(tr.actions),
-                        nxt,
-                        tr.infos,
-                        {m: np.asarray(v) for m, v in tr.terms.items()},
-                        bool(terminated),
-                        bool(truncated),
-                        self.episodes_done,
-                    )
-                    ok = judge_success(self.task, ep)
-                    self.episodes_done += 1
-                    buf_rew[t, i, 0] = float(ok)
-                    buf_done[t, i] = 1.0
-                    records.append(
-                        EpisodeRecord(ok, ep.length, {m: float(v.sum()) for m, v in ep.terms.items()})
-                    )
-                    traces[i] = _Trace(self.names)
-                    nxt = self._obs(self.envs.reset(i)[0], i, t)
-                obs[i] = nxt
-        if self.persistent:
-            self._carry = (obs, traces)
-        batch = RolloutBatch(
-            obs=torch.as_tensor(buf_obs),
-            actions=torch.stack(acts),
-            logp=torch.stack(logps),
-            rewards=torch.as_tensor(buf_rew),
-            dones=torch.as_tensor(buf_done),
-            last_obs=torch.as_tensor(obs if obs_transform is None else obs_transform(obs, False)),
-        )
-        return batch, records
+            obs = transform(self.slots.obs, True)
+            actions, logp = policy(torch.as_tensor(obs))
+            out = self.slots.step(actions.numpy(), f"step {t} of epoch {epoch}", reopen=True)
+            buf.add(t, obs, actions, logp, out)
+            records += self._finish(out)
+        frontier = self.slots.frontier()
+        self._released += [(k[0], r) for k, r in self.order.release(frontier)]
+        if not self.persistent:
+            self.order.cut(frontier)  # the episodes still running are cut: so are the ones begun after them
+        self._check_progress(n_steps)
+        return buf.batch(transform(self.slots.obs, False)), records
+
+    def take_released(self) -> list[tuple[int, EpisodeRecord]]:
+        """``(start step, record)`` of the episodes released since the last call, in start order: every
+        episode that started before the oldest one still running (:class:`StartOrder`)."""
+        out, self._released = self._released, []
+        return out
+
+    # ----------------------------------------------------------------------------------------- evaluation
+    def _eval_slots(self, n: int) -> EnvSlots:
+        """``n`` env slots of evaluation's own (built once): training's episodes are never touched."""
+        if self._eval is None or self._eval.n != n:
+            if self._eval is not None:
+                self._eval.envs.close()
+            workers, backend = self._stepping
+            envs = make_envs(self.task.make_env, n, self.task.name, workers if n >= 2 else 0, backend)
+            self._eval = EnvSlots(envs, self.task, self.obs_dim)
+        return self._eval
 
     @torch.no_grad()
-    def evaluate(
-        self, policy: Policy, n_episodes: int, seed: int, obs_transform: ObsTransform | None = None
-    ) -> float:
-        """Success rate over the first ``n_episodes`` episodes that finish (fresh resets from ``seed``).
+    def evaluation_episodes(
+        self, act: Act, n_episodes: int, seed: int, obs_transform: ObsTransform | None = None
+    ) -> list[tuple[int, int, EpisodeRecord]]:
+        """Exactly ``n_episodes`` fresh episodes of ``act``, as ``(round, slot, record)`` in that order.
 
-        ``obs_transform`` is applied without updating its statistics.
+        ``S = min(n_envs, n_episodes)`` slots; in round ``r`` slot ``i`` runs one episode from a reset
+        seeded from ``(seed, r, i)`` (a stream disjoint from training's) while ``r * S + i < n_episodes``,
+        then idles until every slot's episode of the round has finished; rounds go on until ``n_episodes``.
+        Which episodes count is fixed before any is run, so their lengths bias nothing. ``obs_transform``
+        is applied frozen (statistics not updated).
+
+        Args:
+            act: ``obs [S, obs_dim] -> actions``, e.g. :meth:`morse.inner.policy.Actor.mode`.
+
+        Raises:
+            TaskError: An episode ran past the episode limit (names the round, the slots, the steps).
         """
-        frozen = None if obs_transform is None else (lambda o, _u: obs_transform(o, False))
-        successes: list[bool] = []
-        epoch = 10**6 + seed
-        persistent, self.persistent = self.persistent, False  # evaluation always starts fresh episodes
-        try:
-            while len(successes) < n_episodes:
-                steps = int(self.task.defaults.get("episode_steps", 1000))
-                _, recs = self.collect(policy, steps, epoch, frozen)
-                successes.extend(r.success for r in recs)
-                epoch += 1
-                if not recs:
+        if n_episodes < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        slots = self._eval_slots(min(self.n_envs, n_episodes))
+        limit = self.max_episode_steps or _UNKNOWN_LIMIT
+        done: list[tuple[int, int, EpisodeRecord]] = []
+        for rnd in range(-(-n_episodes // slots.n)):
+            for i in range(min(slots.n, n_episodes - rnd * slots.n)):
+                slots.reset(i, _eval_seed(seed, rnd, i), f"the reset of evaluation round {rnd}")
+            for t in range(limit + 1):
+                running = [i for i, tr in enumerate(slots.traces) if tr is not None]
+                if not running:
+                    break
+                if t == limit:
                     raise TaskError(
-                        f"task {self.task.name!r}: no episode finished within {steps} steps during "
-                        f"evaluation; set Task.defaults['episode_steps']"
+                        f"task {self.task.name!r}: evaluation round {rnd}: the episodes of slots {running} "
+                        f"ran {limit} steps ({self._limit_source}) without ending"
                     )
-        finally:
-            self.persistent = persistent
-            self._carry = None  # the envs were reset: training episodes restart
-        return float(np.mean(successes[:n_episodes]))
+                obs = slots.obs if obs_transform is None else obs_transform(slots.obs, False)
+                a = act(torch.as_tensor(obs))
+                a = a[0] if isinstance(a, tuple) else a
+                out = slots.step(a.numpy(), f"evaluation round {rnd}, step {t}", reopen=False)
+                done += [(rnd, i, r) for (_, i), r in out.finished]
+        return sorted(done, key=lambda x: (x[0], x[1]))
+
+    def evaluate(
+        self, act: Act, n_episodes: int, seed: int, obs_transform: ObsTransform | None = None
+    ) -> float:
+        """Success rate over exactly ``n_episodes`` fresh episodes (:meth:`evaluation_episodes`)."""
+        episodes = self.evaluation_episodes(act, n_episodes, seed, obs_transform)
+        return float(np.mean([r.success for _, _, r in episodes]))
+
+    # ----------------------------------------------------------------------------------------- state
+    def state_dict(self) -> dict[str, Any]:
+        """The runner's part of a checkpoint (taken between rollouts; reads the envs, changes nothing)."""
+        state: dict[str, Any] = {
+            "steps": self.slots.t,
+            "episodes_done": self.slots.episodes_done,
+            "pending": sorted(self.order.pending.items()),
+            "released": list(self._released),
+            "last_finish": self._last_finish,
+            "warned": self._warned,
+            "episodes": None,
+        }
+        if self._live:
+            state["episodes"] = {
+                "obs": self.slots.obs.copy(),
+                "traces": copy.deepcopy(self.slots.traces),
+                "envs": [self.envs.get_state(i) for i in range(self.n_envs)],
+            }
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> bool:
+        """Restore :meth:`state_dict`.
+
+        Returns:
+            False when episodes were in progress but some env's state could not be saved: they are
+            restarted (fresh seeded resets at the next rollout; the caller should record it); else True.
+        """
+        self.slots.t, self.slots.episodes_done = int(state["steps"]), int(state["episodes_done"])
+        self.order.pending = {tuple(k): r for k, r in state["pending"]}
+        self._released = list(state["released"])
+        self._last_finish, self._warned = int(state["last_finish"]), bool(state["warned"])
+        eps = state["episodes"]
+        self._live = False
+        if eps is None:
+            return True
+        traces: list[EpisodeTrace | None] = copy.deepcopy(eps["traces"])
+        if any(s is None for s in eps["envs"]):
+            frontier: Key | None = min(((tr.start, i) for i, tr in enumerate(traces) if tr), default=None)
+            self.order.cut(frontier)
+            return False
+        for i, s in enumerate(eps["envs"]):
+            self.envs.set_state(i, s)
+        self.slots.obs[:] = eps["obs"]
+        self.slots.traces = traces
+        self._live = True
+        return True
+
+    def close(self) -> None:
+        self.envs.close()
+        if self._eval is not None:
+            self._eval.envs.close()

@@ -22,7 +22,19 @@ import gymnasium as gym
 import numpy as np
 
 from morse.envs.batched_mujoco import StepResult, batched_or_none
+from morse.inner.env_state import get_env_state, set_env_state
 from morse.tasks.task import TaskError
+
+
+def time_limit(env: gym.Env) -> int | None:
+    """The episode limit of ``env``: its ``TimeLimit``'s, else its spec's ``max_episode_steps`` (or None)."""
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if type(e).__name__ == "TimeLimit":
+            return int(e._max_episode_steps)
+        e = e.env
+    spec = getattr(env, "spec", None)
+    return None if spec is None or spec.max_episode_steps is None else int(spec.max_episode_steps)
 
 
 def _step_all(envs: Sequence[gym.Env], actions: Sequence[Any], first: int, name: str) -> list[StepResult]:
@@ -65,6 +77,7 @@ class LocalEnvs:
         self.observation_space = self.envs[0].observation_space
         self.action_space = self.envs[0].action_space
         self.batched = batched_or_none(self.envs) if batch else None
+        self.max_episode_steps = time_limit(self.envs[0])
 
     def step(self, actions: Sequence[Any]) -> list[StepResult]:
         """``env_i.step(actions[i])`` for every env, in index order."""
@@ -83,6 +96,22 @@ class LocalEnvs:
         if self.batched is not None:
             return self.batched.reset(i, seed)
         return self.envs[i].reset(seed=seed)
+
+    def get_state(self, i: int) -> dict[str, Any] | None:
+        """Env ``i``'s mid-episode state (:func:`morse.inner.env_state.get_env_state`), None if unsavable."""
+        state = get_env_state(self.envs[i])
+        if state is not None and self.batched is not None:
+            state["batched_elapsed"] = int(self.batched.elapsed[i])
+        return state
+
+    def set_state(self, i: int, state: dict[str, Any]) -> None:
+        """Restore env ``i`` from :meth:`get_state` (replacing the env object where it was pickled)."""
+        env = set_env_state(self.envs[i], state)
+        if env is not self.envs[i]:
+            self.envs[i].close()
+            self.envs[i] = env
+        if self.batched is not None:
+            self.batched.elapsed[i] = state["batched_elapsed"]
 
     def close(self) -> None:
         for env in self.envs:
@@ -103,6 +132,10 @@ def _worker(conn: Connection, make_env: Callable[[], gym.Env], n_envs: int, firs
                 elif cmd == "reset":
                     j, seed = arg
                     conn.send(("ok", envs.reset(j, seed)))
+                elif cmd == "get_state":
+                    conn.send(("ok", envs.get_state(arg)))
+                elif cmd == "set_state":
+                    conn.send(("ok", envs.set_state(*arg)))
                 else:
                     break
             except TaskError as exc:
@@ -171,6 +204,18 @@ class SplitEnvs(LocalEnvs):
         self._conn.send(("reset", (i - self.n_local, seed)))
         return self._recv(f"resetting env {i}")
 
+    def get_state(self, i: int) -> dict[str, Any] | None:
+        if i < self.n_local:
+            return super().get_state(i)
+        self._conn.send(("get_state", i - self.n_local))
+        return self._recv(f"saving the state of env {i}")
+
+    def set_state(self, i: int, state: dict[str, Any]) -> None:
+        if i < self.n_local:
+            return super().set_state(i, state)
+        self._conn.send(("set_state", (i - self.n_local, state)))
+        return self._recv(f"restoring the state of env {i}")
+
     def close(self) -> None:
         super().close()
         if self._proc.is_alive():
@@ -229,6 +274,11 @@ class GymVectorEnvs:
         # A masked reset needs every env to have an observation already: reset all once (seeds 0..N-1).
         # The rollout resets each env with its own seed before its first step, so this leaves no trace.
         self.venv.reset(seed=list(range(n_envs)))
+        if mode == "sync":
+            self.max_episode_steps = time_limit(self.venv.envs[0])
+        else:
+            spec = self.venv.get_attr("spec")[0]
+            self.max_episode_steps = None if spec is None else spec.max_episode_steps
 
     def step(self, actions: Sequence[Any]) -> list[StepResult]:
         """Every env steps its action (one ``VectorEnv.step``)."""
@@ -250,6 +300,15 @@ class GymVectorEnvs:
         seeds[i] = seed
         obs, infos = self.venv.reset(seed=seeds, options={"reset_mask": mask})
         return obs[i], _info_at(infos, i)
+
+    def get_state(self, i: int) -> dict[str, Any] | None:
+        """Env ``i``'s state (``sync`` only; the ``async`` envs live in their processes: None)."""
+        return get_env_state(self.venv.envs[i]) if self.mode == "sync" else None
+
+    def set_state(self, i: int, state: dict[str, Any]) -> None:
+        if self.mode != "sync":
+            raise ValueError("the async vector env's states cannot be restored")
+        self.venv.envs[i] = set_env_state(self.venv.envs[i], state)
 
     def close(self) -> None:
         self.venv.close()

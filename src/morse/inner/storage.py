@@ -48,6 +48,12 @@ class RolloutBatch:
     def k(self) -> int:
         return self.rewards.shape[-1]
 
+    @property
+    def weight_obs(self) -> torch.Tensor:
+        """``obs`` followed by ``last_obs``, ``[T + 1, N, obs_dim]``: where the shaped advantage needs
+        ``w(s)`` (:func:`morse.inner.base.shaped_gae`)."""
+        return torch.cat([self.obs, self.last_obs.unsqueeze(0)], 0)
+
 
 @dataclass
 class EpisodeRecord:

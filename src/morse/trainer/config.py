@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from morse.inner.stepper import check_stepping
+from morse.outer.hypergrad import CURVATURES
 
 METHODS = (
     "constant",
@@ -88,17 +89,26 @@ class TrainConfig:
         n_steps: Steps per env per epoch (rollout length T).
         grad_every: T_grad, epochs between hypergradient steps (tab:hyperparameter).
         explore_every: T_explore, epochs between exploration checks (tab:hyperparameter).
+        curvature: The matrix ``C`` inverted in ``dJ/dphi = g_J^T C^{-1} d2G/(dtheta dphi)``
+            (:data:`morse.outer.hypergrad.CURVATURES`): ``fisher`` (the policy's Fisher information, positive
+            semi-definite everywhere, solved by CG), ``hessian`` (``-d2G/dtheta2`` by truncated CG),
+            ``neumann`` (the paper's Neumann series of the Hessian, Sec. 3.2; skipped where it diverges) or
+            ``identity`` (first order, ``C = I``).
+        curvature_damping: Solve with ``C + damping * rho(C) I``. Required > 0 for ``fisher`` / ``hessian``;
+            for ``neumann`` 0 is the paper's series.
+        cg_iters: Conjugate-gradient iterations (``fisher`` / ``hessian``).
         neumann_steps: K of the Neumann series (App. A.2: 5).
-        neumann_lr: alpha of the Neumann series.
-        first_order: Use ``A^{-1} ~= I`` instead of the Neumann series.
-        neumann_damping: Solve with ``A + damping * rho(A) I`` (0 = the paper; >= 1 keeps the series from
-            diverging where the surrogate has negative curvature; see ``outer.hypergrad.neumann_solve``).
-        lr_coef: Learning rate of the constant weights c (App. A.2: 0.0025).
-        lr_net: Learning rate of delta_psi (App. A.2: 0.0005).
-        min_weight_updates: Least weight updates per outer step (App. A.2: 3).
-        max_weight_updates: Most weight updates per outer step (App. A.2: 10).
-        weight_tol: Stop the updates of an outer step once ``||delta c||`` is below this.
-        hyper_max_norm: Gradient-norm clip of the hypergradient.
+        neumann_lr: alpha of the Neumann series, relative to ``1 / rho(A)``.
+        lr_coef: Step of the constant weights c per weight update (App. A.2: 0.0025), as the RMS change per
+            component of a step taken at full signal.
+        lr_net: Learning rate of delta_psi relative to ``lr_coef``'s normalisation (App. A.2: 0.0005).
+        min_weight_updates: Least weight updates per outer step while the signal lasts (App. A.2: 3).
+        max_weight_updates: Most weight updates per outer step (App. A.2: 10); each recomputes the
+            hypergradient at the updated weights.
+        hyper_signal_z: Signal gate of the weight step: the hypergradient of the constant weights is a sum
+            of per-env contributions; with ``z`` their mean over its standard error, a step is scaled by
+            ``clip((z - 1) / (hyper_signal_z - 1), 0, 1)``: no step at noise level (``z ~ 1``) or without
+            task signal, a full step from ``z >= hyper_signal_z``. 0 disables the gate.
         state_dependent: Learn ``w(s) = clip(c + delta_psi(s))`` rather than constant weights.
         alpha: Improvement threshold of the exploration trigger.
         inner_converge_tol: ``morse`` only: postpone a check while the shaped episode return still grows by
@@ -122,8 +132,12 @@ class TrainConfig:
         init_weights: Initial weights by name (default: uniform in the bounds, per seed).
         learner: Learner settings overriding the defaults (``ReinforceConfig`` / ``PPOConfig`` fields).
         tensorboard: Also write TensorBoard events (needs the ``tensorboard`` extra).
-        persistent_episodes: Carry episodes across epochs instead of resetting every env at each epoch
-            (for episodes longer than ``n_steps``); resume then restarts the episodes in progress.
+        persistent_episodes: Carry episodes across rollouts (the default, as SB3, CleanRL and rsl-rl do):
+            episodes longer than ``n_steps`` finish in a later rollout; a checkpoint saves the envs'
+            mid-episode state so resume continues them exactly (an env that cannot be saved restarts its
+            episodes, recorded as ``episodes_restarted`` in the metrics row). False resets every env at each
+            epoch (seeded from ``(seed, epoch, env)``) and cuts the episodes still running; then the task's
+            episode limit must be <= ``n_steps`` (refused otherwise).
         env_workers: 0 steps every env in this process; 1 steps the second half of the envs in a worker
             process on another core (identical results; faster when a core is free, e.g. a single run).
         env_backend: ``"local"`` (ours: every env in this process, MuJoCo v5 locomotion stepped as one
@@ -141,16 +155,16 @@ class TrainConfig:
     n_steps: int = 100
     grad_every: int = 1
     explore_every: int = 25
+    curvature: str = "fisher"
+    curvature_damping: float = 0.1
+    cg_iters: int = 10
     neumann_steps: int = 5
     neumann_lr: float = 1.0
-    first_order: bool = False
-    neumann_damping: float = 0.0
     lr_coef: float = 0.0025
     lr_net: float = 0.0005
     min_weight_updates: int = 3
     max_weight_updates: int = 10
-    weight_tol: float = 1e-4
-    hyper_max_norm: float = 1.0
+    hyper_signal_z: float = 3.0
     state_dependent: bool = True
     alpha: float = 0.05
     inner_converge_tol: float = 0.05
@@ -164,7 +178,7 @@ class TrainConfig:
     init_weights: dict[str, float] | None = None
     learner: dict[str, Any] = field(default_factory=dict)
     tensorboard: bool = False
-    persistent_episodes: bool = False
+    persistent_episodes: bool = True
     env_workers: int = 0
     env_backend: str = "local"
 
@@ -181,6 +195,7 @@ class TrainConfig:
             "checkpoint_every",
             "perf_episodes",
             "max_weight_updates",
+            "cg_iters",
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -188,8 +203,17 @@ class TrainConfig:
             raise ValueError(
                 f"eval_episodes must be >= 0 (0 skips the final evaluation), got {self.eval_episodes}"
             )
-        if self.neumann_damping < 0:
-            raise ValueError(f"neumann_damping must be >= 0, got {self.neumann_damping}")
+        if self.curvature not in CURVATURES:
+            raise ValueError(f"unknown curvature {self.curvature!r}; valid: {', '.join(CURVATURES)}")
+        if self.curvature_damping < 0 or (
+            self.curvature in ("fisher", "hessian") and not self.curvature_damping
+        ):
+            raise ValueError(
+                f"curvature_damping must be > 0 for curvature={self.curvature!r} (>= 0 otherwise), "
+                f"got {self.curvature_damping}"
+            )
+        if self.hyper_signal_z != 0 and self.hyper_signal_z <= 1:
+            raise ValueError(f"hyper_signal_z must be 0 (no gate) or > 1, got {self.hyper_signal_z}")
         check_stepping(self.env_workers, self.env_backend)
         if self.freeze_at_success is not None and not 0.0 < float(self.freeze_at_success) <= 1.0:
             raise ValueError(f"freeze_at_success must be in (0, 1] or None, got {self.freeze_at_success}")

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -22,7 +24,7 @@ import torch
 
 from morse.inner.runner import TaskRunner
 from morse.outer.explorer import Explorer, ExplorerConfig
-from morse.outer.hypergrad import mixed_vjp, neumann_solve
+from morse.outer.hypergrad import mixed_vjp, solve_inverse
 from morse.outer.samplers import make_sampler
 from morse.tasks.registry import make_task
 from morse.tasks.task import Task
@@ -78,6 +80,7 @@ class Trainer:
             config.persistent_episodes,
             config.env_workers,
             config.env_backend,
+            n_steps=config.n_steps,
         )
         self.names = self.task.weight_names
         lo, hi = self.task.bounds
@@ -98,6 +101,8 @@ class Trainer:
             config.learner,
             seed=config.seed,
         )
+        self._actor_names = [n for n, _ in self.learner.actor.named_parameters()]
+        self._gate: float | None = None  # the signal gate of the last outer step's first update (logged)
         self.explorer: Explorer | None = None
         if self.spec.explorer is not None:
             kw = {"normalize": True} if (self.spec.explorer == "morse" and self.spec.sampler == "rnd") else {}
@@ -119,7 +124,11 @@ class Trainer:
             ecfg = dataclasses.replace(ecfg, floor_below=config.jump_floor_below)
             self.explorer = Explorer(sampler, ecfg, self.rng)
         self.log = EpochLog()
+        # P's episodes: released by the runner in start order (no short-episode bias), started since the last
+        # jump or return (``recent_since``, a runner step), the most recent ``perf_episodes`` of them.
         self.recent: deque[bool] = deque(maxlen=config.perf_episodes)
+        self.recent_since = 0
+        self._restarted = False  # a resume restarted the episodes in progress (recorded in the next row)
         self.best_state: dict[str, Any] | None = None
         # Per-episode (success, term sums) of the current and previous check windows, for the inner gate.
         self.win_prev: list[list[float]] = []
@@ -139,67 +148,105 @@ class Trainer:
         return self.rng.uniform(lo, hi, size=len(self.names))
 
     def _weight_optimizer(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.weights.param_groups(self.cfg.lr_coef, self.cfg.lr_net))
+        """Plain SGD: :meth:`_hyper_step` hands it gradients already scaled to the step it wants."""
+        return torch.optim.SGD(self.weights.param_groups(self.cfg.lr_coef, self.cfg.lr_net))
 
     def weights_dict(self) -> dict[str, float]:
         return {n: float(v) for n, v in zip(self.names, self.weights.constant(), strict=True)}
 
     # ----------------------------------------------------------------------------------------- outer steps
-    def _hyper_step(self, batch: Any) -> float | None:
-        """One outer step: solve ``v = A^{-1} g_J`` once, then 3..10 weight updates up the hypergradient.
-
-        ``G`` depends on phi only through the weights tensor ``W = w_phi(s)`` (``[T, N, K]``) and is linear in
-        it, so ``U = dJ/dW = d/dW [v . dG/dtheta]`` is computed once per outer step (:func:`mixed_vjp` with
-        ``W`` as the outer variable) and each update only back-propagates ``U`` through the weights network:
-        ``dJ/dphi = U . dW/dphi``. Returns the norm of the first hypergradient, or None when the Neumann
-        series diverged (skipped).
-        """
-        cfg = self.cfg
-        names = [n for n, _ in self.learner.actor.named_parameters()]
-        theta = [p for _, p in self.learner.actor.named_parameters()]
-        phi = list(self.weights.parameters())
-        w_tensor = self.weights(batch.obs).detach().requires_grad_(True)
-
-        def inner(th: list[torch.Tensor], ph: list[torch.Tensor]) -> torch.Tensor:
-            return self.learner.inner_objective(dict(zip(names, th, strict=True)), batch, ph[0])
+    def _solve(self, batch: Any, inner: Any, theta: list[torch.Tensor], w0: torch.Tensor) -> Any:
+        """``v ~= C^{-1} g_J`` on ``batch`` at the current policy (``outer.hypergrad.solve_inverse``)."""
+        cfg, names = self.cfg, self._actor_names
 
         def outer(th: list[torch.Tensor]) -> torch.Tensor:
             return self.learner.task_objective(dict(zip(names, th, strict=True)), batch)
 
-        self.log.grad_steps += 1
-        sol = neumann_solve(
+        def kl(th: list[torch.Tensor]) -> torch.Tensor:
+            return self.learner.policy_kl(dict(zip(names, th, strict=True)), batch)
+
+        return solve_inverse(
             inner,
             outer,
             theta,
-            [w_tensor],
-            neumann_steps=cfg.neumann_steps,
+            [w0],
+            curvature=cfg.curvature,
+            kl=kl,
+            damping=cfg.curvature_damping,
+            iters=cfg.neumann_steps if cfg.curvature in ("neumann", "identity") else cfg.cg_iters,
             neumann_lr=cfg.neumann_lr,
-            first_order=cfg.first_order,
-            damping=cfg.neumann_damping,
         )
+
+    def _signal_gate(self, dj_dw: torch.Tensor) -> float:
+        """Step scale in ``[0, 1]`` from the hypergradient's per-env contributions ``dj_dw [T + 1, N, K]``.
+
+        ``dJ/dc`` is the sum over envs of ``u_n = sum_t dJ/dW[t, n]``; ``z = ||mean_n u|| / ||se_n u||`` is
+        about 1 when the envs disagree at random, large when they agree (``TrainConfig.hyper_signal_z``).
+        """
+        u = dj_dw.sum(0).double()  # [N, K]
+        mean = u.mean(0)
+        if not float(mean.norm()) > 0:
+            return 0.0
+        if not self.cfg.hyper_signal_z:
+            return 1.0
+        se = u.std(0) / math.sqrt(u.shape[0]) if u.shape[0] > 1 else torch.zeros_like(mean)
+        z = float(mean.norm() / se.norm()) if float(se.norm()) > 0 else math.inf
+        return float(np.clip((z - 1.0) / (self.cfg.hyper_signal_z - 1.0), 0.0, 1.0))
+
+    def _hyper_step(self, batch: Any) -> float | None:
+        """One outer step: ``v = C^{-1} g_J`` once, then up to ``max_weight_updates`` weight updates.
+
+        ``G`` depends on phi only through the weights tensor ``W = w_phi(s)`` (``[T + 1, N, K]``), so each
+        update computes ``U = dJ/dW = d/dW [v . dG/dtheta]`` at the current weights (:func:`mixed_vjp` with
+        ``W`` as the outer variable; ``G`` is not linear in ``W`` once advantages are normalised) and
+        back-propagates ``U`` through the weights network: ``dJ/dphi = U . dW/dphi``. A step moves ``c`` by
+        ``lr_coef`` per component (RMS) in the hypergradient's direction, scaled by the signal gate
+        (:meth:`_signal_gate`); ``delta_psi`` moves by ``lr_net`` times its gradient in the same units. The
+        updates stop when the gate closes (no step is taken without task signal), after
+        ``min_weight_updates`` while it is partly open, and after ``max_weight_updates`` at full signal.
+        Returns the norm of the first hypergradient, or None when the solve failed (skipped).
+        """
+        cfg = self.cfg
+        theta = [p for _, p in self.learner.actor.named_parameters()]
+        phi = list(self.weights.parameters())
+        w_obs = batch.weight_obs
+        names = self._actor_names
+
+        def inner(th: list[torch.Tensor], ph: list[torch.Tensor]) -> torch.Tensor:
+            return self.learner.inner_objective(dict(zip(names, th, strict=True)), batch, ph[0])
+
+        self.log.grad_steps += 1
+        if not bool(batch.rewards[..., 0].any()):
+            self._gate = 0.0  # no episode of the batch succeeded: no task signal, the weights stay put
+            return None
+        sol = self._solve(batch, inner, theta, self.weights(w_obs).detach().requires_grad_(True))
         if sol.skipped:
             self.log.neumann_skips += 1
             return None
-        (dj_dw,) = mixed_vjp(inner, theta, [w_tensor], sol.v)
-        if not torch.isfinite(dj_dw).all():
-            self.log.neumann_skips += 1
-            return None
         first_norm = None
+        k = len(self.names)
         for it in range(cfg.max_weight_updates):
-            before = self.weights.constant()
-            grads = torch.autograd.grad(self.weights(batch.obs), phi, grad_outputs=dj_dw, allow_unused=True)
+            w = self.weights(w_obs)
+            (dj_dw,) = mixed_vjp(inner, theta, [w.detach().requires_grad_(True)], sol.v)
+            if not torch.isfinite(dj_dw).all():
+                self.log.neumann_skips += 1 if it == 0 else 0
+                return first_norm
+            grads = torch.autograd.grad(w, phi, grad_outputs=dj_dw, allow_unused=True)
             grads = [torch.zeros_like(p) if g is None else g for g, p in zip(grads, phi, strict=True)]
-            norm = float(torch.sqrt(sum((g.double() ** 2).sum() for g in grads)))
-            first_norm = norm if first_norm is None else first_norm
-            scale = min(1.0, cfg.hyper_max_norm / norm) if norm > 0 else 0.0
+            g_c = grads[0]
+            first_norm = float(g_c.double().norm()) if first_norm is None else first_norm
+            gate = self._signal_gate(dj_dw)
+            self._gate = gate if it == 0 else self._gate
+            if gate <= 0.0 or not float(g_c.norm()) > 0:
+                break
+            scale = gate * math.sqrt(k) / float(g_c.double().norm())
             self.weight_opt.zero_grad(set_to_none=True)
             for p, g in zip(phi, grads, strict=True):
                 p.grad = -g * scale  # the optimiser minimises; we ascend J
             self.weight_opt.step()
             self.weights.project()
             self.log.weight_updates += 1
-            change = float(np.linalg.norm(self.weights.constant() - before))
-            if it + 1 >= cfg.min_weight_updates and change < cfg.weight_tol:
+            if it + 1 >= cfg.min_weight_updates and gate < 1.0:
                 break
         return first_norm
 
@@ -222,7 +269,7 @@ class Trainer:
         self.weight_opt = self._weight_optimizer()
         if reset_policy:
             self.learner.reset_policy()
-        self.recent.clear()
+        self._clear_recent()
         self.win_prev, self.win_cur, self.since_jump = [], [], 0
 
     def _inner_still_improving(self) -> bool:
@@ -258,21 +305,69 @@ class Trainer:
         )
         return cur - prev > self.cfg.inner_converge_tol * 0.5 * (abs(prev) + abs(cur)) + 1e-9
 
+    def _clear_recent(self) -> None:
+        """Forget P's episodes: from now on only episodes that start from the next step count."""
+        self.recent.clear()
+        self.recent_since = self.runner.steps
+
     def perf(self) -> float | None:
-        """P: success rate over the most recent episodes since the last jump (None before any finished)."""
+        """P: success rate over the most recent ``perf_episodes`` episodes started since the last jump, in
+        the order they started (:class:`morse.inner.episodes.StartOrder`: no short-episode bias); None
+        before any was released."""
         return float(np.mean(self.recent)) if self.recent else None
 
     # ----------------------------------------------------------------------------------------- one epoch
+    def _outer_gradient_step(
+        self, batch: Any, judged: bool, perf: float | None
+    ) -> tuple[float | None, str | None]:
+        """Every ``grad_every`` epochs: the hypergradient step (unless frozen at success), and Gradient
+        w/ Reset's random reset. Returns ``(first hypergradient norm or None, event or None)``."""
+        cfg, spec = self.cfg, self.spec
+        if not spec.gradient or self.epoch % cfg.grad_every != 0:
+            return None, None
+        # freeze_at_success: while the judged success is saturated, the weights that gave it are kept.
+        if judged and cfg.freeze_at_success is not None and perf >= cfg.freeze_at_success:
+            self.log.frozen_steps += 1
+            return None, None
+        hyper_norm = self._hyper_step(batch)
+        if spec.random_reset_every and self.log.grad_steps % spec.random_reset_every == 0:
+            self._jump(self.rng.uniform(*self.task.bounds, size=len(self.names)), reset_policy=False)
+            return hyper_norm, "random-reset"
+        return hyper_norm, None
+
+    def _explore_step(self, perf: float | None, judged: bool) -> str | None:
+        """Every ``explore_every`` epochs (once P is judged): wait, jump or return to the best point."""
+        cfg, spec = self.cfg, self.spec
+        if self.explorer is None or (self.epoch + 1) % cfg.explore_every != 0 or not judged:
+            return None
+        if self._inner_still_improving():
+            self.win_prev, self.win_cur = self.win_cur, []
+            return "wait"
+        decision = self.explorer.check(perf, cfg.n_epochs - self.epoch - 1)
+        self.win_prev, self.win_cur = self.win_cur, []
+        if decision.action == "jump":
+            self._jump(decision.candidates[0], spec.reset_policy)
+            self.log.jumps += 1
+            return "jump"
+        if decision.action == "return" and self.best_state is not None:
+            self._restore(self.best_state)
+            self._clear_recent()
+            self.win_prev, self.win_cur, self.since_jump = [], [], 0
+            self.log.returns += 1
+            return "return"
+        return None
+
     def run_epoch(self) -> dict[str, Any]:
         """Run one epoch and return its metrics row."""
-        cfg, spec, e = self.cfg, self.spec, self.epoch
+        cfg, e = self.cfg, self.epoch
         t0 = time.perf_counter()
         batch, records = self.runner.collect(self.learner.act, cfg.n_steps, e, self.learner.transform_obs)
         self.log.env_steps += cfg.steps_per_epoch
         self.learner.prepare(batch)
-        self.recent.extend(r.success for r in records)
+        self.recent.extend(
+            r.success for start, r in self.runner.take_released() if start >= self.recent_since
+        )
         perf = self.perf()
-        event = None
         # P is judged (recorded, and checked below) only once enough episodes finished since the last jump.
         judged = perf is not None and len(self.recent) >= min(cfg.perf_episodes, 10)
         outer = _Stopwatch()  # the outer loop's share of this epoch: hypergradient, explorer, jumps
@@ -280,42 +375,19 @@ class Trainer:
             with outer:
                 if self.explorer.record(self.weights.constant(), perf):
                     self.best_state = self._snapshot()
-        hyper_norm = None
-        # freeze_at_success: while the judged success is saturated, the weights that gave it are kept.
-        frozen = judged and cfg.freeze_at_success is not None and perf >= cfg.freeze_at_success
-        if spec.gradient and e % cfg.grad_every == 0 and frozen:
-            self.log.frozen_steps += 1
-        elif spec.gradient and e % cfg.grad_every == 0:
+        # Alg. 2's order: the policy update on the shaped reward, then the weight step.
+        train_stats = self.learner.update(batch, self.weights(batch.weight_obs))
+        self._gate, hyper_norm, event = None, None, None
+        if self.spec.gradient:
             with outer:
-                hyper_norm = self._hyper_step(batch)
-                if spec.random_reset_every and self.log.grad_steps % spec.random_reset_every == 0:
-                    self._jump(self.rng.uniform(*self.task.bounds, size=len(self.names)), reset_policy=False)
-                    event = "random-reset"
-        train_stats = self.learner.update(batch, self.weights(batch.obs))
+                hyper_norm, event = self._outer_gradient_step(batch, judged, perf)
         self.win_cur.extend(
             [float(r.success), *(r.term_sums[n] for n in self.task.term_names)] for r in records
         )
         self.since_jump += 1
-        decision = None
-        if self.explorer is not None and (e + 1) % cfg.explore_every == 0 and judged:
+        if self.explorer is not None:
             with outer:
-                if self._inner_still_improving():
-                    event = "wait"
-                else:
-                    decision = self.explorer.check(perf, cfg.n_epochs - e - 1)
-                self.win_prev, self.win_cur = self.win_cur, []
-        if decision is not None:
-            with outer:
-                if decision.action == "jump":
-                    self._jump(decision.candidates[0], spec.reset_policy)
-                    self.log.jumps += 1
-                    event = "jump"
-                elif decision.action == "return" and self.best_state is not None:
-                    self._restore(self.best_state)
-                    self.recent.clear()
-                    self.win_prev, self.win_cur, self.since_jump = [], [], 0
-                    self.log.returns += 1
-                    event = "return"
+                event = self._explore_step(perf, judged) or event
         self.epoch += 1
         succ = [r.success for r in records]
         return {
@@ -332,6 +404,8 @@ class Trainer:
             "hypergrad_norm": hyper_norm,
             "grad_steps": self.log.grad_steps,
             "neumann_skips": self.log.neumann_skips,
+            "weight_updates": self.log.weight_updates,
+            "hyper_gate": self._gate,
             "frozen_steps": self.log.frozen_steps,
             "event": event,
             "jumps": self.log.jumps,
@@ -339,7 +413,13 @@ class Trainer:
             **train_stats,
             "epoch_s": time.perf_counter() - t0,
             "outer_s": outer.total,
+            **self._restart_note(),
         }
+
+    def _restart_note(self) -> dict[str, Any]:
+        """``{"episodes_restarted": True}`` in the first row after a resume that restarted episodes."""
+        note, self._restarted = ({"episodes_restarted": True} if self._restarted else {}), False
+        return note
 
     def finish(self) -> bool:
         """For ``morse``: go back to the best point if it beats the current one; returns whether it did."""
@@ -352,9 +432,12 @@ class Trainer:
         return returned
 
     def evaluate(self, n_episodes: int | None = None) -> float:
-        """Success rate of the current policy over fresh episodes."""
+        """Success rate of the deterministic policy (mean action; argmax for Discrete) over exactly
+        ``n_episodes`` fresh episodes, one per env slot per round (:meth:`TaskRunner.evaluation_episodes`),
+        in envs of the evaluation's own and with the observation normalisation frozen: training's episodes
+        in progress, RNG streams and statistics are left as they were."""
         n = n_episodes or self.cfg.eval_episodes
-        return self.runner.evaluate(self.learner.act, n, self.cfg.seed, self.learner.transform_obs)
+        return self.runner.evaluate(self.learner.actor.mode, n, self.cfg.seed, self.learner.transform_obs)
 
     # ----------------------------------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
@@ -366,11 +449,12 @@ class Trainer:
             "explorer": None if self.explorer is None else self.explorer.state_dict(),
             "best_state": self.best_state,
             "recent": list(self.recent),
+            "recent_since": self.recent_since,
             "windows": (self.win_prev, self.win_cur, self.since_jump),
             "log": self.log.__dict__.copy(),
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
-            "episodes_done": self.runner.episodes_done,
+            "runner": self.runner.state_dict(),
             "init_weights": self.init_weights.tolist(),
         }
 
@@ -384,9 +468,18 @@ class Trainer:
             self.explorer.load_state_dict(s["explorer"])
         self.best_state = s["best_state"]
         self.recent = deque(s["recent"], maxlen=self.cfg.perf_episodes)
+        self.recent_since = s["recent_since"]
         self.win_prev, self.win_cur, self.since_jump = s["windows"]
         self.log = EpochLog(**s["log"])
         self.rng.bit_generator.state = s["rng"]
         torch.set_rng_state(s["torch_rng"])
-        self.runner.episodes_done = s["episodes_done"]
+        if not self.runner.load_state_dict(s["runner"]):
+            self._restarted = True
+            warnings.warn(
+                f"task {self.task.name!r}: the envs' mid-episode state could not be saved; the episodes in "
+                f"progress at epoch {self.epoch} restart from fresh resets (recorded as episodes_restarted "
+                f"in that epoch's metrics row)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         self.init_weights = np.asarray(s["init_weights"])
