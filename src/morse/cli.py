@@ -48,7 +48,18 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
         "morse.benchmarks.synthetic",
         "outer loop on synthetic landscapes (paper Tables 1-2)",
     ),
-    ("bench", "ppo-vs-sb3", "morse.benchmarks.ppo_reference:vs", "our PPO vs SB3 PPO on standard Hopper-v5"),
+    (
+        "bench",
+        "ppo-vs-sb3",
+        "morse.benchmarks.ppo_parity",
+        "our PPO vs SB3 PPO: on --task SPEC's shaped reward (deterministic success), else standard Hopper-v5",
+    ),
+    (
+        "bench",
+        "lookahead",
+        "morse.benchmarks.lookahead",
+        "hypergradient curvatures against the finite-difference effect of one inner update",
+    ),
     ("bench", "throughput", "morse.benchmarks.ppo_reference:throughput", "env steps/s: SB3, our PPO, MORSE"),
     ("bench", "overhead", "morse.benchmarks.ppo_reference:overhead", "outer-loop cost on cartpole-mo"),
 ]

@@ -100,7 +100,8 @@ def test_calibrate_writes_both_thresholds_per_env(tmp_path):
     """App. A.2 protocol at a tiny budget: one Oracle per env (each in its own worker), both the table's
     and the recalibrated thresholds with the Oracle's measured success, in the order of ``--env``."""
     args = ["experiment", "mujoco", "--calibrate", "--env", "hopper", "halfcheetah", "--workers", "2"]
-    args += ["--calibration-steps", "16384", "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path)]
+    args += ["--calibration-steps", "32768", "--calibration-every", "16384"]
+    args += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path)]
     assert main(args) == 0
     data = json.loads((tmp_path / "calibration.json").read_text())
     assert data["command"] == "morse " + " ".join(args) and data["commit"]
@@ -109,3 +110,6 @@ def test_calibrate_writes_both_thresholds_per_env(tmp_path):
         assert e["steps"] >= 16384 and e["episodes"] >= 320 and 0.0 <= e["survival_rate"] <= 1.0
         rec = e["recalibrated"]
         assert 0.0 <= rec["oracle_success"] <= 1.0 and isinstance(rec["ctrl_vacuous"], bool)
+        assert e["deterministic"] is True and [c["steps"] for c in e["curve"]] == [16384, 32768]
+        assert rec["ctrl"] <= e["action_dim_max_sq"]
+    assert data["envs"][0]["recalibrated"]["x_final"] == 0.8  # Hopper keeps the paper's x threshold

@@ -18,8 +18,6 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment, summarize_by
 from morse.benchmarks.landing import landing_stats, landing_table
 from morse.benchmarks.paired import paired_stats, paired_table
@@ -28,7 +26,6 @@ from morse.benchmarks.timing import overhead_stats, overhead_table
 from morse.trainer.config import TrainConfig
 from morse.utils import provenance
 from morse.utils.io import atomic_write_json, atomic_write_text, command_line
-from morse.utils.procs import imap_processes
 
 LABELS = {
     "Oracle": "oracle",
@@ -76,7 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="train the Oracle per env and check/recalibrate the success thresholds (App. A.2)",
     )
-    p.add_argument("--calibration-steps", type=int, default=1_000_000)
+    p.add_argument("--calibration-steps", type=int, default=3_000_000)
+    p.add_argument(
+        "--calibration-every", type=int, default=250_000, help="env steps between the Oracle's evaluations"
+    )
     p.add_argument(
         "--report-only",
         action="store_true",
@@ -92,6 +92,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.calibrate:
+        from morse.benchmarks.calibration import calibrate
+
         return calibrate(args)
     if args.report_only:
         report_only(args.out, command_line(args), args.allow_mixed)
@@ -157,111 +159,6 @@ def _spec(env: str, level: str, label: str, seed: int, steps: int, overrides: di
     )
     meta = {"env": env, "level": level, "overrides": overrides}
     return RunSpec(f"{env}/{level}/{label}/s{seed}", label, cfg, meta)
-
-
-def _calibrate_one(env: str, steps: int, seed: int, run_root: str) -> dict[str, Any]:
-    import torch
-
-    from morse.envs.mujoco_tasks import EPISODE_STEPS, TABLE_THRESHOLDS, mujoco_task
-    from morse.inner.runner import TaskRunner
-    from morse.tasks.task import Task
-    from morse.trainer.api import run_training
-    from morse.trainer.trainer import Trainer
-
-    torch.set_num_threads(1)
-    task = mujoco_task(env, "easy", TABLE_THRESHOLDS[env])
-    base = TrainConfig.task_defaults(task.defaults)
-    cfg = TrainConfig(
-        **{
-            **base,
-            "task": env,
-            "task_kwargs": {"level": "easy"},
-            "method": "oracle",
-            "seed": seed,
-            "total_steps": steps,
-            "learner": dict(task.defaults["ppo_config"]),
-            "eval_episodes": 0,
-        }
-    )
-    out = Path(run_root) / f"calibrate_{env}_s{seed}"
-    run_training(cfg, out, task=task, resume=(out / "checkpoint.pt").is_file(), progress=False)
-    trainer = Trainer(cfg, task)
-    trainer.load_state_dict(torch.load(out / "checkpoint.pt", weights_only=False))
-    stats: list[tuple[bool, float, float]] = []
-
-    def record(ep: Any) -> bool:
-        survived = ep.length >= EPISODE_STEPS and not ep.terminated
-        # (survived, final x, the episode's largest ||a_t||^2)
-        stats.append((survived, float(ep.infos[-1]["x_position"]), float((-ep.terms["ctrl"]).max())))
-        return False
-
-    probe = Task(
-        task.name, task.make_env, task.terms, record, task.bounds, task.oracle, defaults=task.defaults
-    )
-    runner = TaskRunner(probe, 32, seed=10_000 + seed)
-    runner.evaluate(trainer.learner.act, 320, seed=seed, obs_transform=trainer.learner.transform_obs)
-    runner.close()
-    surv = np.array([s[0] for s in stats])
-    xf = np.array([s[1] for s in stats])
-    a2 = np.array([s[2] for s in stats])
-    th = TABLE_THRESHOLDS[env]
-    table_success = float(np.mean(surv & (xf > th.x_final) & (a2 <= th.ctrl)))
-    act_dim = int(np.prod(runner.action_space.shape))  # max ||a||^2 with actions in [-1, 1]
-    # Keep each table threshold the Oracle already meets in >= 95 % of its surviving episodes; move the
-    # others to the 5th (x) / 95th (ctrl) percentile of those episodes.
-    x_thr, c_thr = th.x_final, th.ctrl
-    if surv.any() and np.mean(xf[surv] > th.x_final) < 0.95:
-        x_thr = float(np.floor(np.quantile(xf[surv], 0.05) * 100) / 100)
-    if surv.any() and np.mean(a2[surv] <= th.ctrl) < 0.95:
-        c_thr = float(np.ceil(np.quantile(a2[surv], 0.95) * 1000) / 1000)
-    return {
-        "env": env,
-        "seed": seed,
-        "steps": steps,
-        "episodes": len(stats),
-        "survival_rate": float(surv.mean()),
-        "final_x": {"min": float(xf.min()), "mean": float(xf.mean()), "max": float(xf.max())},
-        "max_action_sq_per_episode": {
-            "min": float(a2.min()),
-            "mean": float(a2.mean()),
-            "max": float(a2.max()),
-        },
-        "table": {"x_final": th.x_final, "ctrl": th.ctrl, "oracle_success": table_success},
-        "action_dim_max_sq": act_dim,
-        "recalibrated": {
-            "x_final": x_thr,
-            "ctrl": c_thr,
-            "ctrl_vacuous": bool(c_thr >= act_dim),
-            "oracle_success": float(np.mean(surv & (xf > x_thr) & (a2 <= c_thr))),
-        },
-    }
-
-
-def _calibrate_star(job: tuple[str, int, int, str]) -> dict[str, Any]:
-    return _calibrate_one(*job)
-
-
-def calibrate(args: argparse.Namespace) -> int:
-    """Train the Oracle on each env and measure its success under the table's and recalibrated thresholds."""
-    out = Path(args.out) / "calibration.json"
-    jobs = [(env, args.calibration_steps, 0, args.runs_dir) for env in args.env]
-    done = dict(imap_processes(_calibrate_star, jobs, args.workers))
-    rows = [done[i] for i in range(len(jobs))]
-    atomic_write_json(
-        out,
-        {
-            "command": command_line(args),
-            **provenance.current(),
-            "versions": provenance.package_versions(),
-            "protocol": "App. A.2: train the Oracle (table weights) "
-            "for calibration_steps, roll out 320 episodes; keep each table threshold the Oracle meets in "
-            ">= 95 % of surviving episodes, move the others to the 5th percentile of final x / the 95th "
-            "percentile of the per-episode max ||a||^2 of those episodes; ctrl >= action dim is vacuous",
-            "envs": rows,
-        },
-    )
-    print(out.read_text())
-    return 0
 
 
 def write_report(
