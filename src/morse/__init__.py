@@ -4,6 +4,7 @@ Front doors: :func:`optimize` (the outer loop alone, on a known performance func
 (the bi-level loop on a :class:`Task`).
 """
 
+from morse.integrations.gymnasium import ShapedReward
 from morse.outer.optimize import OptimizeResult, optimize
 from morse.tasks import Episode, Task, TaskError, make_task, register
 from morse.trainer.api import TrainResult, train
@@ -12,6 +13,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Episode",
     "OptimizeResult",
+    "ShapedReward",
     "Task",
     "TaskError",
     "TrainResult",

@@ -65,30 +65,67 @@ def _morse_config(steps: int, seed: int, method: str = "constant") -> TrainConfi
     )
 
 
-def _sb3_model(seed: int) -> Any:
+def sb3_ppo(
+    venv: Any,
+    seed: int,
+    n_steps: int,
+    batch_size: int,
+    n_epochs: int,
+    lr: float,
+    gamma: float = 0.99,
+    gae_lambda: float = 0.95,
+    clip_range: float = 0.2,
+    clip_range_vf: float | None = None,
+    ent_coef: float = 0.0,
+    vf_coef: float = 0.5,
+    max_grad_norm: float = 1.0,
+    normalize_advantage: bool = True,
+    hidden: tuple[int, ...] = (64, 64),
+    log_std_init: float = 0.0,
+) -> Any:
+    """SB3 PPO on ``venv`` with our PPO's settings (``MlpPolicy``: separate ``hidden`` tanh actor and critic,
+    orthogonal init, state-independent log-std); the one SB3 setup of every comparison with our PPO."""
     sb3 = require("stable_baselines3", "sb3", "The SB3 reference")
+    return sb3.PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=batch_size,
+        n_epochs=n_epochs,
+        learning_rate=lr,
+        gamma=gamma,
+        gae_lambda=gae_lambda,
+        clip_range=clip_range,
+        clip_range_vf=clip_range_vf,
+        ent_coef=ent_coef,
+        vf_coef=vf_coef,
+        max_grad_norm=max_grad_norm,
+        normalize_advantage=normalize_advantage,
+        policy_kwargs={
+            "net_arch": {"pi": list(hidden), "vf": list(hidden)},
+            "log_std_init": log_std_init,
+        },
+        seed=seed,
+        verbose=0,
+        device="cpu",
+    )
+
+
+def _sb3_model(seed: int) -> Any:
+    require("stable_baselines3", "sb3", "The SB3 reference")
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
     venv = VecNormalize(
         make_vec_env(ENV_ID, n_envs=LAYOUT["n_envs"], seed=seed), norm_obs=True, norm_reward=False
     )
-    return sb3.PPO(
-        "MlpPolicy",
+    return sb3_ppo(
         venv,
+        seed,
         n_steps=LAYOUT["n_steps"],
         batch_size=LAYOUT["batch_size"],
         n_epochs=LAYOUT["n_epochs"],
-        learning_rate=LAYOUT["lr"],
-        gamma=0.99,
-        gae_lambda=0.95,
-        clip_range=0.2,
-        ent_coef=0.0,
-        vf_coef=0.5,
-        max_grad_norm=1.0,
-        seed=seed,
-        verbose=0,
-        device="cpu",
+        lr=LAYOUT["lr"],
     )
 
 

@@ -27,6 +27,7 @@ def _load_builtin() -> None:
         from morse.envs.cartpole_mo import cartpole_mo_task
 
         register("cartpole-mo", cartpole_mo_task)
+    importlib.import_module("morse.envs.classic_control")  # registers pendulum-mo, cartpole-balance
     try:  # MuJoCo tasks register themselves when their module is present
         importlib.import_module("morse.envs.mujoco_tasks")
     except ModuleNotFoundError:

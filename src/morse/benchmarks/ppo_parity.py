@@ -1,0 +1,415 @@
+"""Does our PPO learn what Stable-Baselines3's PPO learns from the same shaped reward? (issue 14, item 3)
+
+``morse bench ppo-vs-sb3 --task SPEC [--task SPEC ...] --seeds 0 1 2 --steps N --out results/ppo_parity``
+trains, per task and seed,
+
+* ``morse_ppo``: our PPO with constant weights (``method="oracle"``: the task's oracle weights), through
+  :func:`morse.trainer.api.run_training`, episodes persisting across rollouts (as SB3's do);
+* ``sb3_ppo``: SB3 PPO (:func:`morse.benchmarks.ppo_reference.sb3_ppo`) on
+  :class:`morse.integrations.gymnasium.ShapedReward` of the same task and weights, i.e. the same reward;
+
+with the same layout on both sides (``n_envs``, ``n_steps``, minibatch, epochs, lr, gamma, GAE lambda,
+clipping, observation normalisation, 64x64 tanh actor and critic, orthogonal init; taken from the task's
+defaults and PPO's defaults, overridable with ``--set KEY=VALUE``), then scores both the same way, by our
+own evaluation (not the trainer's): the **deterministic** policy (mean action; arg-max for Discrete) on
+``--eval-episodes`` fresh episodes, one per env slot (SB3's ``evaluate_policy`` convention: no slot
+contributes a second, shorter episode), with observation statistics frozen; the episodes' seeds depend on
+the training seed only, so both implementations meet the same initial states. Reported per implementation:
+success rate and mean shaped return (per seed, their mean over seeds and a bootstrap 95 % CI), and per task
+the ratio of the mean success rates, ours over SB3's (the issue's target: >= 0.9).
+
+Without ``--task`` the command is the older Hopper-v5 comparison (:func:`morse.benchmarks.ppo_reference.
+run_vs`: default reward, score = training return; there ``--seeds N`` counts seeds ``0 .. N-1``). With
+``--task``, ``--seeds`` lists seed values.
+
+The results file (``OUT/results.json``, or ``OUT`` itself when it ends in ``.json``) is rewritten
+atomically after every run; rerunning the command skips finished ``(task, implementation, seed)`` runs, and
+refuses (naming the field) to mix runs of another budget, layout, weights or evaluation into a task's entry,
+and runs of another code into the file (:func:`morse.benchmarks.experiment.check_append`; ``--allow-mixed``
+adds them anyway and the file says ``"mixed"``). Every run row carries ``commit`` and ``code_hash``.
+Tasks of earlier commands stay in the file, so tasks can be added one command at a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import platform
+import shutil
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from morse.benchmarks.experiment import check_append
+from morse.benchmarks.parity_layout import (
+    SHARED_PPO,
+    parse_sets,
+    resolve_task,
+    task_layout,
+    task_weights,
+)
+from morse.tasks.task import Task
+from morse.utils import provenance
+from morse.utils.io import atomic_write_json, command_line, read_json
+from morse.utils.procs import imap_processes
+from morse.utils.stats import summarize
+
+IMPLS = ("morse_ppo", "sb3_ppo")
+#: Keys of a task entry that must match for its stored runs to be reused.
+_MATCH = ("steps", "layout", "weights", "eval_episodes")
+
+
+# ------------------------------------------------------------------------------------------- evaluation
+def evaluate(
+    task: Task,
+    weights: Mapping[str, float],
+    act: Any,
+    n_episodes: int,
+    seed: int,
+    obs_transform: Any = None,
+) -> dict[str, Any]:
+    """Success rate and mean shaped return of ``act`` on exactly ``n_episodes`` fresh episodes.
+
+    The trainer's own evaluation (:meth:`morse.inner.runner.TaskRunner.evaluation_episodes`: one episode
+    per env slot per round, resets seeded from ``seed``, success judged by the task), so both
+    implementations are scored by the same code on the same episodes.
+
+    Args:
+        task: The task.
+        weights: The shaped reward's weights (for the return: ``sum_k w_k term_k + w_task 1[success]``).
+        act: ``obs [m, obs_dim] (torch) -> actions``, deterministic for what this benchmark reports.
+        n_episodes: Episodes.
+        seed: Seeds the resets.
+        obs_transform: Applied frozen to the raw observations before ``act`` (ours: the learner's).
+
+    Returns:
+        ``{"success", "return", "episodes", "mean_length"}``.
+    """
+    from morse.inner.runner import TaskRunner
+
+    runner = TaskRunner(task, min(32, n_episodes), seed)
+    try:
+        eps = [r for _, _, r in runner.evaluation_episodes(act, n_episodes, seed, obs_transform)]
+    finally:
+        runner.close()
+    w_task = float(weights.get("task", 0.0))
+    returns = [
+        sum(float(weights.get(n, 0.0)) * v for n, v in r.term_sums.items()) + w_task * r.success for r in eps
+    ]
+    return {
+        "success": float(np.mean([r.success for r in eps])),
+        "return": float(np.mean(returns)),
+        "episodes": len(eps),
+        "mean_length": float(np.mean([r.length for r in eps])),
+    }
+
+
+# ------------------------------------------------------------------------------------------- one run each
+def _run_morse(
+    task: Task, name: str, kwargs: dict[str, Any], layout: dict[str, Any], steps: int, seed: int, cfg: dict
+) -> dict[str, Any]:
+    from morse.trainer.api import run_training
+    from morse.trainer.config import TrainConfig
+    from morse.trainer.run_dir import RunDir
+    from morse.trainer.trainer import Trainer
+
+    run_dir = Path(cfg["runs_dir"]) / f"{task.name}_morse_ppo_s{seed}"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)  # an interrupted run restarts: results are those of uninterrupted runs
+    config = TrainConfig(
+        task=name,
+        task_kwargs=kwargs,
+        method="oracle",
+        algo="ppo",
+        total_steps=steps,
+        seed=seed,
+        n_envs=layout["n_envs"],
+        n_steps=layout["n_steps"],
+        persistent_episodes=True,
+        eval_episodes=0,
+        checkpoint_every=10**6,
+        learner={k: layout[k] for k in SHARED_PPO},
+    )
+    t0 = time.perf_counter()
+    run_training(config, run_dir, task=task, progress=False)
+    wall = time.perf_counter() - t0
+    trainer = Trainer(config, task)  # the run's learner, from its final checkpoint
+    try:
+        state = RunDir(run_dir).load_checkpoint()
+        if state is None:
+            raise RuntimeError(f"{run_dir}: training finished without a checkpoint")
+        trainer.load_state_dict(state)
+        learner = trainer.learner
+        ev = evaluate(
+            task, cfg["weights"], learner.actor.mode, cfg["eval_episodes"], seed, learner.transform_obs
+        )
+    finally:
+        trainer.runner.close()
+    return {
+        **ev,
+        "env_steps": config.n_epochs * config.steps_per_epoch,
+        "wall_s": wall,
+        "run_dir": str(run_dir),
+    }
+
+
+def _run_sb3(task: Task, layout: dict[str, Any], steps: int, seed: int, cfg: dict) -> dict[str, Any]:
+    import torch
+
+    from morse.benchmarks.ppo_reference import sb3_ppo
+    from morse.integrations.gymnasium import ShapedReward
+    from morse.utils.optional import require
+
+    require("stable_baselines3", "sb3", "The SB3 side of the parity benchmark")
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    weights = cfg["weights"]
+    venv = make_vec_env(
+        lambda: ShapedReward(task.make_env(), task, weights), n_envs=layout["n_envs"], seed=seed
+    )
+    if layout["normalize_obs"]:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, epsilon=1e-8)
+    ppo_kw = {k: layout[k] for k in SHARED_PPO if k != "normalize_obs"}
+    ppo_kw["hidden"] = tuple(ppo_kw["hidden"])
+    model = sb3_ppo(venv, seed, n_steps=layout["n_steps"], **ppo_kw)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    wall = time.perf_counter() - t0
+    obs_shape = model.observation_space.shape
+
+    def act(raw: torch.Tensor) -> torch.Tensor:
+        o = raw.numpy().reshape(len(raw), *obs_shape)
+        if layout["normalize_obs"]:
+            o = venv.normalize_obs(o)  # frozen statistics (normalize_obs never updates them)
+        return torch.as_tensor(model.predict(o, deterministic=True)[0])
+
+    ev = evaluate(task, weights, act, cfg["eval_episodes"], seed)
+    venv.close()
+    return {**ev, "env_steps": int(model.num_timesteps), "wall_s": wall}
+
+
+def _job(job: tuple[str, str, int, int, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
+    """One ``(task spec, impl, seed)`` run, in its own process; returns its row."""
+    import torch
+
+    torch.set_num_threads(1)
+    spec, impl, seed, steps, layout, cfg = job
+    task, name, kwargs = resolve_task(spec)
+    if impl == "morse_ppo":
+        res = _run_morse(task, name, kwargs, layout, steps, seed, cfg)
+    else:
+        res = _run_sb3(task, layout, steps, seed, cfg)
+    return {"task": spec, "impl": impl, "seed": seed, **res, **provenance.current()}
+
+
+# ------------------------------------------------------------------------------------------- results file
+def _impl_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    runs = sorted(runs, key=lambda r: r["seed"])
+    out: dict[str, Any] = {"seeds": [r["seed"] for r in runs]}
+    for key in ("success", "return"):
+        vals = [float(r[key]) for r in runs]
+        out[key] = {**summarize(vals), "values": vals}
+    out["runs"] = runs
+    return out
+
+
+def _entry(spec: str, meta: dict[str, Any], runs: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    entry: dict[str, Any] = {"task": spec, **meta}
+    for impl in IMPLS:
+        if runs.get(impl):
+            entry[impl] = _impl_summary(runs[impl])
+    if "morse_ppo" in entry and "sb3_ppo" in entry:
+        ours, ref = entry["morse_ppo"]["success"]["mean"], entry["sb3_ppo"]["success"]["mean"]
+        entry["success_ratio"] = ours / ref if ref > 0 else None
+        common = sorted(set(entry["morse_ppo"]["seeds"]) & set(entry["sb3_ppo"]["seeds"]))
+        if common:
+            by = {impl: {r["seed"]: r for r in entry[impl]["runs"]} for impl in IMPLS}
+            diff = [by["morse_ppo"][s]["success"] - by["sb3_ppo"][s]["success"] for s in common]
+            entry["paired_success_diff"] = {**summarize(diff), "seeds": common}
+    return entry
+
+
+def results_path(out: str | Path) -> Path:
+    """``OUT/results.json``, or ``OUT`` itself when it names a ``.json`` file."""
+    out = Path(out)
+    return out if out.suffix == ".json" else out / "results.json"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--task",
+        action="extend",
+        nargs="+",
+        default=None,
+        metavar="SPEC",
+        help="task spec NAME[:key=value,...] (e.g. pendulum-mo, hopper:level=hard); repeatable. Without "
+        "--task: the older standard-Hopper-v5 comparison (morse.benchmarks.ppo_reference)",
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="env steps per run (default: the task's; Hopper: 1M)"
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="with --task: seed values (default 0 1 2); without: one count N, seeds 0..N-1 (default 3)",
+    )
+    p.add_argument(
+        "--impls", nargs="+", choices=IMPLS, default=list(IMPLS), help="with --task: which PPOs to run"
+    )
+    p.add_argument(
+        "--eval-episodes", type=int, default=None, help="with --task: deterministic eval episodes (100)"
+    )
+    p.add_argument(
+        "--set",
+        nargs="*",
+        default=None,
+        metavar="KEY=VALUE",
+        help="with --task: layout overrides for every task (n_envs, n_steps, batch_size, lr, gamma, ...)",
+    )
+    p.add_argument("--runs-dir", default=None, help="with --task: our PPO's run dirs (runs/ppo_parity)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="with --task: folder of results.json or a .json file (results/ppo_parity); "
+        "without: results/ppo_vs_sb3.json",
+    )
+    p.add_argument("--workers", type=int, default=None, help="parallel runs (with --task default 1, else 2)")
+    p.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="with --task: add runs of this code to a results file whose runs another code made",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """``morse bench ppo-vs-sb3``: the task parity benchmark with ``--task``, else the Hopper one."""
+    if not args.task:
+        return _run_hopper(args)
+    return run_parity(args)
+
+
+def _run_hopper(args: argparse.Namespace) -> int:
+    from morse.benchmarks.ppo_reference import run_vs
+
+    only_parity = [
+        flag
+        for flag, value in (
+            ("--eval-episodes", args.eval_episodes),
+            ("--set", args.set),
+            ("--runs-dir", args.runs_dir),
+            ("--allow-mixed", args.allow_mixed or None),
+        )
+        if value is not None
+    ]
+    if only_parity or list(args.impls) != list(IMPLS):
+        raise ValueError(f"{', '.join(only_parity) or '--impls'} needs --task (the parity benchmark)")
+    if args.seeds is not None and len(args.seeds) != 1:
+        raise ValueError(
+            f"without --task, --seeds is one count (seeds 0..N-1), got {args.seeds}; "
+            f"give --task SPEC for a list of seed values"
+        )
+    ns = argparse.Namespace(**vars(args))
+    ns.steps = 1_000_000 if args.steps is None else args.steps
+    ns.seeds = 3 if args.seeds is None else args.seeds[0]
+    ns.out = "results/ppo_vs_sb3.json" if args.out is None else args.out
+    ns.workers = 2 if args.workers is None else args.workers
+    return run_vs(ns)
+
+
+def run_parity(args: argparse.Namespace) -> int:
+    """Train and evaluate every missing ``(task, impl, seed)``; rewrite the results file after each."""
+    seeds = [0, 1, 2] if args.seeds is None else list(dict.fromkeys(args.seeds))
+    eval_episodes = 100 if args.eval_episodes is None else int(args.eval_episodes)
+    if eval_episodes < 1:
+        raise ValueError(f"--eval-episodes must be >= 1, got {eval_episodes}")
+    overrides = parse_sets(args.set or [])
+    out = results_path("results/ppo_parity" if args.out is None else args.out)
+    runs_dir = Path("runs/ppo_parity" if args.runs_dir is None else args.runs_dir)
+    workers = 1 if args.workers is None else int(args.workers)
+    data = read_json(out) if out.is_file() else {}
+    entries: dict[str, dict[str, Any]] = {e["task"]: e for e in data.get("tasks", [])}
+    metas: dict[str, dict[str, Any]] = {}
+    runs: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    jobs: list[tuple[str, str, int, int, dict[str, Any], dict[str, Any]]] = []
+    command = command_line(args)
+    for spec in dict.fromkeys(args.task):
+        task, _, _ = resolve_task(spec)
+        steps = int(task.defaults.get("total_steps", 200_000)) if args.steps is None else int(args.steps)
+        if steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {steps}")
+        meta = {
+            "name": task.name,
+            "steps": steps,
+            "layout": task_layout(task, overrides),
+            "weights": task_weights(task),
+            "eval_episodes": eval_episodes,
+            "episode_steps": task.defaults.get("episode_steps"),
+            "command": command,
+        }
+        old = entries.get(spec)
+        if old is not None:
+            for key in _MATCH:
+                if json.dumps(old.get(key), sort_keys=True) != json.dumps(meta[key], sort_keys=True):
+                    raise ValueError(
+                        f"{out} holds task {spec!r} with {key} {old.get(key)!r}, this command has "
+                        f"{meta[key]!r}; use another --out (or the same settings) to keep runs comparable"
+                    )
+            meta["command"] = old.get("command", command)
+        metas[spec] = meta
+        runs[spec] = {impl: list(old.get(impl, {}).get("runs", [])) if old else [] for impl in IMPLS}
+        cfg = {"weights": meta["weights"], "eval_episodes": eval_episodes, "runs_dir": str(runs_dir)}
+        for seed in seeds:
+            for impl in args.impls:
+                if not any(r["seed"] == seed for r in runs[spec][impl]):
+                    jobs.append((spec, impl, seed, steps, meta["layout"], cfg))
+
+    kept = [
+        {"key": f"{e['task']}/{impl}/s{r['seed']}", **r}
+        for e in entries.values()
+        for impl in IMPLS
+        for r in (runs[e["task"]][impl] if e["task"] in runs else e.get(impl, {}).get("runs", []))
+    ]
+    mixed = check_append(out, kept, args.allow_mixed, file_versions=data.get("versions")) if jobs else None
+    # The file's top-level commit / code_hash are those of the last command that added runs.
+
+    def write() -> None:
+        for spec in metas:
+            entries[spec] = _entry(spec, metas[spec], runs[spec])
+        body = {
+            "command": command,
+            **provenance.current(),
+            "versions": provenance.package_versions(),
+            "machine": f"{platform.machine()}, {mp.cpu_count()} cores",
+            "torch_threads": 1,
+            "evaluation": "deterministic policy (mean action / arg-max), one fresh episode per env slot, "
+            "observation statistics frozen; same reset seeds for both implementations",
+            "tasks": list(entries.values()),
+        }
+        if mixed is not None and mixed["mixed"]:
+            body["mixed"] = mixed["reasons"]
+        elif data.get("mixed"):
+            body["mixed"] = data["mixed"]
+        atomic_write_json(out, body)
+
+    if not jobs:
+        print(f"{out}: every requested run is there; nothing to do")
+        return 0
+    write()
+    for _, row in imap_processes(_job, jobs, workers):
+        spec = row["task"]
+        runs[spec][row["impl"]].append({k: v for k, v in row.items() if k not in ("task", "impl")})
+        write()
+        print(
+            f"{row['task']} {row['impl']} seed {row['seed']}: success {row['success']:.2f}, "
+            f"return {row['return']:.1f} ({row['wall_s']:.0f} s)",
+            flush=True,
+        )
+    print(f"wrote {out}")
+    return 0
