@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import time
 import warnings
 from collections import deque
@@ -24,11 +23,11 @@ import torch
 
 from morse.inner.runner import TaskRunner
 from morse.outer.explorer import Explorer, ExplorerConfig
-from morse.outer.hypergrad import mixed_vjp, solve_inverse
 from morse.outer.samplers import make_sampler
 from morse.tasks.registry import make_task
 from morse.tasks.task import Task
 from morse.trainer.config import MethodSpec, TrainConfig, method_spec
+from morse.trainer.hyperstep import hyper_step
 from morse.trainer.learners import make_learner
 from morse.weights.weights import RewardWeights
 
@@ -101,7 +100,6 @@ class Trainer:
             config.learner,
             seed=config.seed,
         )
-        self._actor_names = [n for n, _ in self.learner.actor.named_parameters()]
         self._gate: float | None = None  # the signal gate of the last outer step's first update (logged)
         self.explorer: Explorer | None = None
         if self.spec.explorer is not None:
@@ -155,100 +153,15 @@ class Trainer:
         return {n: float(v) for n, v in zip(self.names, self.weights.constant(), strict=True)}
 
     # ----------------------------------------------------------------------------------------- outer steps
-    def _solve(self, batch: Any, inner: Any, theta: list[torch.Tensor], w0: torch.Tensor) -> Any:
-        """``v ~= C^{-1} g_J`` on ``batch`` at the current policy (``outer.hypergrad.solve_inverse``)."""
-        cfg, names = self.cfg, self._actor_names
-
-        def outer(th: list[torch.Tensor]) -> torch.Tensor:
-            return self.learner.task_objective(dict(zip(names, th, strict=True)), batch)
-
-        def kl(th: list[torch.Tensor]) -> torch.Tensor:
-            return self.learner.policy_kl(dict(zip(names, th, strict=True)), batch)
-
-        return solve_inverse(
-            inner,
-            outer,
-            theta,
-            [w0],
-            curvature=cfg.curvature,
-            kl=kl,
-            damping=cfg.curvature_damping,
-            iters=cfg.neumann_steps if cfg.curvature in ("neumann", "identity") else cfg.cg_iters,
-            neumann_lr=cfg.neumann_lr,
-        )
-
-    def _signal_gate(self, dj_dw: torch.Tensor) -> float:
-        """Step scale in ``[0, 1]`` from the hypergradient's per-env contributions ``dj_dw [T + 1, N, K]``.
-
-        ``dJ/dc`` is the sum over envs of ``u_n = sum_t dJ/dW[t, n]``; ``z = ||mean_n u|| / ||se_n u||`` is
-        about 1 when the envs disagree at random, large when they agree (``TrainConfig.hyper_signal_z``).
-        """
-        u = dj_dw.sum(0).double()  # [N, K]
-        mean = u.mean(0)
-        if not float(mean.norm()) > 0:
-            return 0.0
-        if not self.cfg.hyper_signal_z:
-            return 1.0
-        se = u.std(0) / math.sqrt(u.shape[0]) if u.shape[0] > 1 else torch.zeros_like(mean)
-        z = float(mean.norm() / se.norm()) if float(se.norm()) > 0 else math.inf
-        return float(np.clip((z - 1.0) / (self.cfg.hyper_signal_z - 1.0), 0.0, 1.0))
-
     def _hyper_step(self, batch: Any) -> float | None:
-        """One outer step: ``v = C^{-1} g_J`` once, then up to ``max_weight_updates`` weight updates.
-
-        ``G`` depends on phi only through the weights tensor ``W = w_phi(s)`` (``[T + 1, N, K]``), so each
-        update computes ``U = dJ/dW = d/dW [v . dG/dtheta]`` at the current weights (:func:`mixed_vjp` with
-        ``W`` as the outer variable; ``G`` is not linear in ``W`` once advantages are normalised) and
-        back-propagates ``U`` through the weights network: ``dJ/dphi = U . dW/dphi``. A step moves ``c`` by
-        ``lr_coef`` per component (RMS) in the hypergradient's direction, scaled by the signal gate
-        (:meth:`_signal_gate`); ``delta_psi`` moves by ``lr_net`` times its gradient in the same units. The
-        updates stop when the gate closes (no step is taken without task signal), after
-        ``min_weight_updates`` while it is partly open, and after ``max_weight_updates`` at full signal.
-        Returns the norm of the first hypergradient, or None when the solve failed (skipped).
-        """
-        cfg = self.cfg
-        theta = [p for _, p in self.learner.actor.named_parameters()]
-        phi = list(self.weights.parameters())
-        w_obs = batch.weight_obs
-        names = self._actor_names
-
-        def inner(th: list[torch.Tensor], ph: list[torch.Tensor]) -> torch.Tensor:
-            return self.learner.inner_objective(dict(zip(names, th, strict=True)), batch, ph[0])
-
+        """One outer step (:func:`morse.trainer.hyperstep.hyper_step`), counted in the log; returns the
+        first hypergradient's norm (None without task signal or when the solve failed)."""
         self.log.grad_steps += 1
-        if not bool(batch.rewards[..., 0].any()):
-            self._gate = 0.0  # no episode of the batch succeeded: no task signal, the weights stay put
-            return None
-        sol = self._solve(batch, inner, theta, self.weights(w_obs).detach().requires_grad_(True))
-        if sol.skipped:
-            self.log.neumann_skips += 1
-            return None
-        first_norm = None
-        k = len(self.names)
-        for it in range(cfg.max_weight_updates):
-            w = self.weights(w_obs)
-            (dj_dw,) = mixed_vjp(inner, theta, [w.detach().requires_grad_(True)], sol.v)
-            if not torch.isfinite(dj_dw).all():
-                self.log.neumann_skips += 1 if it == 0 else 0
-                return first_norm
-            grads = torch.autograd.grad(w, phi, grad_outputs=dj_dw, allow_unused=True)
-            grads = [torch.zeros_like(p) if g is None else g for g, p in zip(grads, phi, strict=True)]
-            g_c = grads[0]
-            first_norm = float(g_c.double().norm()) if first_norm is None else first_norm
-            gate = self._signal_gate(dj_dw)
-            self._gate = gate if it == 0 else self._gate
-            if gate <= 0.0 or not float(g_c.norm()) > 0:
-                break
-            scale = gate * math.sqrt(k) / float(g_c.double().norm())
-            self.weight_opt.zero_grad(set_to_none=True)
-            for p, g in zip(phi, grads, strict=True):
-                p.grad = -g * scale  # the optimiser minimises; we ascend J
-            self.weight_opt.step()
-            self.weights.project()
-            self.log.weight_updates += 1
-            if it + 1 >= cfg.min_weight_updates and gate < 1.0:
-                break
-        return first_norm
+        step = hyper_step(self.learner, self.weights, self.weight_opt, self.cfg, batch)
+        self.log.neumann_skips += int(step.skipped)
+        self.log.weight_updates += step.updates
+        self._gate = step.gate
+        return step.norm
 
     def _snapshot(self) -> dict[str, Any]:
         return copy.deepcopy(
