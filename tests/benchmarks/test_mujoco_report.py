@@ -111,3 +111,11 @@ def test_report_refuses_dirty_or_mixed_rows_unless_allowed(tmp_path, capsys):
     assert main(["experiment", "mujoco", "--report-only", "--allow-mixed", "--out", str(tmp_path)]) == 0
     assert "**Mixed provenance (--allow-mixed)" in (tmp_path / "table.md").read_text()
     assert json.loads((tmp_path / "paired.json").read_text())["rows"]["mixed"] is True
+
+
+def test_skip_rates_per_cell():
+    from morse.benchmarks.mujoco import skip_rates
+
+    runs = [{"outer_steps": 100, "neumann_skips": 1}, {"outer_steps": 50, "neumann_skips": 5}]
+    assert skip_rates(runs) == "6/150 (4.0 %), worst run 10.0 %"
+    assert skip_rates([{"outer_steps": 0}]) == "-"

@@ -29,6 +29,7 @@ from morse.utils.io import atomic_write_json, atomic_write_text, command_line
 
 LABELS = {
     "Oracle": "oracle",
+    "Constant": "constant",  # the run's random initial weights (per seed, as Gradient's), never updated
     "Gradient": "gradient",
     "MORSE": "morse",
     "MORSE (paper)": "morse-paper",
@@ -199,8 +200,9 @@ def write_report(
         "",
         *(f"- `{c}`" for c in commands),
         "",
-        "| env | level | method | success (mean) | 95 % CI | std | n | overrides | commits |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| env | level | method | success (mean) | 95 % CI | std | n | skipped outer steps | overrides "
+        "| commits |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in data["summary"]:
         group = [
@@ -211,7 +213,8 @@ def write_report(
         commits = ", ".join(sorted({str(x.get("commit", "?"))[:7] for x in group}))
         lines.append(
             f"| {r['env']} | {r['level']} | {r['method']} | {r['mean']:.3f} | "
-            f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] | {r['std']:.3f} | {r['n']} | {over_s} | {commits} |"
+            f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] | {r['std']:.3f} | {r['n']} | {skip_rates(group)} | "
+            f"{over_s} | {commits} |"
         )
     paired = paired_stats(runs)
     lines += paired_table(paired)
@@ -229,6 +232,16 @@ def write_report(
         _plot_weights(data, out)
     except ImportError as exc:  # the tables and JSON are written; only the figures need the extra
         warnings.warn(f"{out}: figures not drawn - {exc}", stacklevel=2)
+
+
+def skip_rates(runs: list[dict[str, Any]]) -> str:
+    """``"3/250 (1.2 %), worst run 5.0 %"``: skipped / attempted outer steps of ``runs`` ("-": none)."""
+    steps = sum(int(r.get("outer_steps") or 0) for r in runs)
+    if not steps:
+        return "-"
+    skips = sum(int(r.get("neumann_skips") or 0) for r in runs)
+    worst = max(int(r.get("neumann_skips") or 0) / max(1, int(r.get("outer_steps") or 0)) for r in runs)
+    return f"{skips}/{steps} ({100 * skips / steps:.1f} %), worst run {100 * worst:.1f} %"
 
 
 def _plot_curves(data: dict[str, Any], out: Path) -> None:
