@@ -4,33 +4,64 @@ from __future__ import annotations
 
 import numpy as np
 
-from morse.benchmarks.calibration import criteria
+from morse.benchmarks.calibration import _success, criteria
 
 
-def _stats(xs, a2s, survived=None):
-    survived = np.ones(len(xs)) if survived is None else np.asarray(survived, dtype=float)
-    return np.stack([survived, np.asarray(xs, float), np.asarray(a2s, float)], 1)
+def _stats(xs, a2s, a2_means=None, survived=None):
+    n = len(xs)
+    survived = np.ones(n) if survived is None else np.asarray(survived, dtype=float)
+    a2_means = np.asarray(a2s, float) / 2 if a2_means is None else np.asarray(a2_means, float)
+    return np.stack([survived, np.asarray(xs, float), np.asarray(a2s, float), a2_means], 1)
 
 
-def test_x_threshold_kept_where_the_oracle_reaches_it_else_its_10th_percentile():
+def test_x_threshold_kept_where_the_oracle_reaches_it_else_its_5th_percentile():
     xs = np.linspace(1.0, 2.0, 100)
     a2 = np.linspace(0.1, 1.0, 100)
-    assert criteria("halfcheetah", _stats(xs, a2), 0.5, 6)[0] == 0.5  # every episode passes 0.5
-    x_thr, _ = criteria("halfcheetah", _stats(xs, a2), 5.0, 6)  # none reaches 5
-    assert x_thr == np.floor(np.quantile(xs, 0.1) * 100) / 100
-    assert np.mean(xs > x_thr) >= 0.9
+    assert criteria("halfcheetah", _stats(xs, a2), 0.5, 6).x_final == 0.5  # every episode passes 0.5
+    th = criteria("halfcheetah", _stats(xs, a2), 5.0, 6)  # none reaches 5
+    assert th.x_final == np.floor(np.quantile(xs, 0.05) * 100) / 100
+    assert np.mean(xs > th.x_final) >= 0.95
+
+
+def test_the_oracle_passes_x_and_control_together_in_at_least_90_percent():
+    g = np.random.default_rng(0)
+    stats = _stats(g.normal(2.0, 0.2, 320), g.uniform(0.5, 1.5, 320))
+    th = criteria("halfcheetah", stats, 5.0, 6)
+    assert th.ctrl < 6 and th.ctrl_mean is None
+    assert _success(stats, th) >= 0.9
 
 
 def test_hopper_and_walker2d_keep_the_papers_x_even_when_the_oracle_misses_it():
     xs = np.linspace(0.0, 1.0, 100)
     for env in ("hopper", "walker2d"):
-        assert criteria(env, _stats(xs, np.ones(100)), 0.8, 3)[0] == 0.8
+        assert criteria(env, _stats(xs, np.ones(100)), 0.8, 3).x_final == 0.8
 
 
 def test_control_limit_binds_at_the_95th_percentile_of_the_passing_episodes():
     xs = np.r_[np.full(90, 2.0), np.full(10, 0.0)]  # 10 episodes fail x: their actions do not count
     a2 = np.r_[np.linspace(0.5, 1.5, 90), np.full(10, 2.9)]
-    _, ctrl = criteria("hopper", _stats(xs, a2), 0.8, 3)
-    assert ctrl == np.ceil(np.quantile(a2[:90], 0.95) * 1000) / 1000 and ctrl < 3
-    # A saturating policy gives the action dimension: reported as vacuous by the caller.
-    assert criteria("hopper", _stats(np.full(10, 2.0), np.full(10, 3.0)), 0.8, 3)[1] == 3.0
+    th = criteria("hopper", _stats(xs, a2), 0.8, 3)
+    assert th.ctrl == np.ceil(np.quantile(a2[:90], 0.95) * 1000) / 1000 and th.ctrl < 3
+    assert th.ctrl_mean is None
+
+
+def test_a_saturating_oracle_gets_a_limit_on_the_episode_mean_instead():
+    means = np.linspace(0.8, 1.6, 50)
+    th = criteria("hopper", _stats(np.full(50, 2.0), np.full(50, 3.0), means), 0.8, 3)
+    assert th.ctrl == 3.0 and th.ctrl_mean == np.ceil(np.quantile(means, 0.95) * 1000) / 1000
+
+
+def test_mean_limit_is_part_of_the_task_success():
+    from morse.envs.mujoco_tasks import Thresholds, make_success
+    from morse.tasks.task import Episode
+
+    def ep(a2: float) -> Episode:
+        n = 100
+        return Episode(
+            np.zeros((n, 1)), np.zeros((n, 3)), np.zeros(1), [{"x_position": 1.0}] * n,
+            {"ctrl": np.full(n, -a2)}, False, True,
+        )  # fmt: skip
+
+    ok = make_success(Thresholds(0.8, 3.0, 1.0))
+    assert ok(ep(0.9)) and not ok(ep(1.1))
+    assert make_success(Thresholds(0.8, 3.0))(ep(2.5))

@@ -113,3 +113,15 @@ def test_calibrate_writes_both_thresholds_per_env(tmp_path):
         assert e["deterministic"] is True and [c["steps"] for c in e["curve"]] == [16384, 32768]
         assert rec["ctrl"] <= e["action_dim_max_sq"]
     assert data["envs"][0]["recalibrated"]["x_final"] == 0.8  # Hopper keeps the paper's x threshold
+    # A longer calibration reuses the kept policies and trains only the steps beyond them.
+    kept = tmp_path / "runs" / "calibrate_hopper_s0" / "policy_16384.pt"
+    before = kept.stat().st_mtime_ns
+    longer = ["experiment", "mujoco", "--calibrate", "--env", "hopper", "--calibration-steps", "49152"]
+    longer += ["--calibration-every", "16384", "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path)]
+    assert main(longer) == 0
+    merged = json.loads((tmp_path / "calibration.json").read_text())
+    entry = {e["env"]: e for e in merged["envs"]}
+    assert [c["steps"] for c in entry["hopper"]["curve"]] == [16384, 32768, 49152]
+    assert kept.stat().st_mtime_ns == before
+    assert entry["halfcheetah"] == data["envs"][1]  # the other env of the same code is kept
+    assert merged["commands"] == [data["command"], "morse " + " ".join(longer)]

@@ -1,17 +1,21 @@
 """Success criteria of the MuJoCo tasks by the paper's protocol (App. A.2), with deterministic evaluation.
 
 ``morse experiment mujoco --calibrate``: train the Oracle (the table's weights) for ``--calibration-steps``,
-evaluating its deterministic (mean-action) policy on fresh episodes every ``--calibration-every`` steps;
-from the final policy's 320 episodes derive the criteria so that the Oracle succeeds in >= 90 % of them:
+keeping its policy every ``--calibration-every`` steps (``policy_<steps>.pt`` in its run directory: a
+longer calibration resumes from the last one, and a changed rule re-derives everything without training),
+and evaluate each kept policy deterministically (mean action) on fresh episodes. From the final policy's
+320 episodes derive the criteria so that the Oracle succeeds in >= 90 % of them:
 
-* final ``x``: the table's threshold where the Oracle reaches it in >= 90 % of its episodes (Hopper and
-  Walker2d keep the paper's 0.8 regardless: a miss there is reported, not lowered); otherwise the highest
-  threshold the Oracle passes in >= 90 % (its 10th percentile, rounded down to 0.01);
+* final ``x``: the table's threshold where >= 95 % of the Oracle's episodes reach it (Hopper and Walker2d
+  keep the paper's 0.8 regardless: a miss there is reported, not lowered); otherwise the 5th percentile,
+  rounded down to 0.01;
 * control: the per-step limit on ``||a_t||^2`` at the 95th percentile of the episodes' largest
-  ``||a_t||^2`` among those passing the ``x`` criterion (rounded up to 0.001), so that it binds; a limit at
-  or above the action dimension cannot bind (``ctrl_vacuous``).
+  ``||a_t||^2`` among those passing ``x`` (rounded up to 0.001), so that ``x`` and control together pass
+  >= 90 %. Where that is the action dimension (the Oracle saturates the box at some step of every
+  episode: no per-step limit binds), the limit is instead on the episode's *mean* ``||a_t||^2``
+  (``ctrl_mean``, its 95th percentile among the passing episodes).
 
-Each checkpoint's episodes are then judged under the final criteria: the Oracle's success curve, and the
+Each kept policy's episodes are then judged under the final criteria: the Oracle's success curve, and the
 env steps to 80 % success that set the experiment's budget.
 """
 
@@ -23,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from morse.envs.mujoco_tasks import Thresholds
 from morse.trainer.config import TrainConfig
 from morse.utils import provenance
-from morse.utils.io import atomic_write_json, command_line
+from morse.utils.io import atomic_write_json, command_line, read_json
 from morse.utils.procs import imap_processes
 
 #: Envs whose ``x`` threshold stays the table's (tab:definition) whatever the Oracle reaches.
@@ -33,19 +38,24 @@ KEEP_X = ("hopper", "walker2d")
 FINAL_EPISODES = 320
 CURVE_EPISODES = 100
 PASS = 0.9
+#: The Oracle's runs are configured with this horizon and stopped at the requested steps, so that a longer
+#: calibration resumes the same run (PPO here has no schedule that depends on the horizon).
+HORIZON = 50_000_000
+X_QUANTILE = 0.05  # x at the 5th percentile, control at the 95th among those: >= 0.95 * 0.95 > PASS
 
 
 def _rollout_stats(trainer: Any, task: Any, n: int, seed: int) -> np.ndarray:
-    """``[n, 3]``: (survived, final x, largest ``||a_t||^2``) of ``n`` deterministic fresh episodes."""
+    """``[n, 4]``: (survived, final x, largest and mean ``||a_t||^2``) of ``n`` deterministic episodes."""
     from morse.envs.mujoco_tasks import EPISODE_STEPS
     from morse.inner.runner import TaskRunner
     from morse.tasks.task import Task
 
-    stats: list[tuple[float, float, float]] = []
+    stats: list[tuple[float, float, float, float]] = []
 
     def record(ep: Any) -> bool:
         survived = ep.length >= EPISODE_STEPS and not ep.terminated
-        stats.append((float(survived), float(ep.infos[-1]["x_position"]), float((-ep.terms["ctrl"]).max())))
+        a2 = -ep.terms["ctrl"]
+        stats.append((float(survived), float(ep.infos[-1]["x_position"]), float(a2.max()), float(a2.mean())))
         return False
 
     probe = Task(
@@ -59,28 +69,64 @@ def _rollout_stats(trainer: Any, task: Any, n: int, seed: int) -> np.ndarray:
     return np.asarray(stats)
 
 
-def criteria(env: str, stats: np.ndarray, table_x: float, act_dim: int) -> tuple[float, float]:
-    """``(x_final, ctrl)`` from the final policy's episode statistics (see the module docstring)."""
-    surv, xf, a2 = stats[:, 0] > 0, stats[:, 1], stats[:, 2]
+def criteria(env: str, stats: np.ndarray, table_x: float, act_dim: int) -> Thresholds:
+    """The success criteria from the final policy's episode statistics (see the module docstring)."""
+    surv, xf, a2, a2_mean = stats[:, 0] > 0, stats[:, 1], stats[:, 2], stats[:, 3]
     x_thr = table_x
-    if env not in KEEP_X and surv.any() and np.mean(surv & (xf > table_x)) < PASS:
-        x_thr = float(np.floor(np.quantile(xf[surv], round(1 - PASS, 6)) * 100) / 100)
+    if env not in KEEP_X and surv.any() and np.mean(surv & (xf > table_x)) < 1 - X_QUANTILE:
+        x_thr = float(np.floor(np.quantile(xf[surv], X_QUANTILE) * 100) / 100)
     passing = surv & (xf > x_thr)
-    pool = a2[passing] if passing.any() else a2[surv] if surv.any() else a2
-    c_thr = float(np.ceil(np.quantile(pool, 0.95) * 1000) / 1000)
-    return x_thr, min(c_thr, float(act_dim))
+    pool = passing if passing.any() else surv if surv.any() else np.ones(len(stats), bool)
+    c_thr = min(float(np.ceil(np.quantile(a2[pool], 0.95) * 1000) / 1000), float(act_dim))
+    c_mean = None
+    if c_thr >= act_dim:
+        c_mean = float(np.ceil(np.quantile(a2_mean[pool], 0.95) * 1000) / 1000)
+    return Thresholds(x_thr, c_thr, c_mean)
 
 
-def _success(stats: np.ndarray, x_thr: float, c_thr: float) -> float:
-    return float(np.mean((stats[:, 0] > 0) & (stats[:, 1] > x_thr) & (stats[:, 2] <= c_thr)))
+def _success(stats: np.ndarray, th: Thresholds) -> float:
+    ok = (stats[:, 0] > 0) & (stats[:, 1] > th.x_final) & (stats[:, 2] <= th.ctrl)
+    if th.ctrl_mean is not None:
+        ok &= stats[:, 3] <= th.ctrl_mean
+    return float(np.mean(ok))
+
+
+def _train_keeping_policies(
+    cfg: TrainConfig, task: Any, out: Path, steps: int, every: int
+) -> list[tuple[int, Path]]:
+    """Train to ``steps``, keeping the learner every ``every`` steps; ``[(env steps, file)]``.
+
+    Kept policies are reused: training resumes from the run's checkpoint past the last one kept.
+    """
+    import torch
+
+    from morse.trainer.api import run_training
+    from morse.trainer.run_dir import RunDir
+
+    chunk = max(1, every // cfg.steps_per_epoch)
+    last = max(1, -(-steps // cfg.steps_per_epoch))
+    marks = [*range(chunk, last, chunk), last]
+    kept = []
+    for epoch in marks:
+        steps = epoch * cfg.steps_per_epoch
+        path = out / f"policy_{steps}.pt"
+        if not path.is_file():
+            state = RunDir(out).load_checkpoint() if (out / "checkpoint.pt").is_file() else None
+            at = 0 if state is None else int(state["epoch"])
+            if at > epoch:
+                raise RuntimeError(f"{out}: checkpoint at epoch {at} is past the missing {path.name}")
+            run_training(cfg, out, task=task, resume=at > 0, progress=False, stop_after_epochs=epoch - at)
+            state = RunDir(out).load_checkpoint()
+            torch.save(state["learner"], path)
+        kept.append((steps, path))
+    return kept
 
 
 def calibrate_one(env: str, steps: int, every: int, seed: int, run_root: str) -> dict[str, Any]:
-    """Train the Oracle on ``env`` with checkpoints every ``every`` steps; the calibration.json entry."""
+    """Train (or reuse) the Oracle on ``env``, evaluate its kept policies; the calibration.json entry."""
     import torch
 
     from morse.envs.mujoco_tasks import TABLE_THRESHOLDS, mujoco_task
-    from morse.trainer.api import run_training
     from morse.trainer.trainer import Trainer
 
     torch.set_num_threads(1)
@@ -92,60 +138,54 @@ def calibrate_one(env: str, steps: int, every: int, seed: int, run_root: str) ->
             "task_kwargs": {"level": "easy"},
             "method": "oracle",
             "seed": seed,
-            "total_steps": steps,
+            "total_steps": HORIZON,
             "learner": dict(task.defaults["ppo_config"]),
             "eval_episodes": 0,
             "checkpoint_every": 10**9,
         }
     )
     out = Path(run_root) / f"calibrate_{env}_s{seed}"
-    chunk = max(1, every // cfg.steps_per_epoch)
-    curve: list[tuple[int, np.ndarray]] = []
+    if steps > HORIZON:
+        raise ValueError(f"--calibration-steps {steps} is beyond the calibration horizon {HORIZON}")
+    kept = _train_keeping_policies(cfg, task, out, steps, every)
     trainer = Trainer(cfg, task)
     act_dim = int(np.prod(trainer.runner.action_space.shape))
+    curve: list[tuple[int, np.ndarray]] = []
+    for i, (at, path) in enumerate(kept):
+        trainer.learner.load_state_dict(torch.load(path, weights_only=False))
+        n = FINAL_EPISODES if i == len(kept) - 1 else CURVE_EPISODES
+        curve.append((at, _rollout_stats(trainer, task, n, seed)))
     trainer.runner.close()
-    done = 0
-    while done < cfg.n_epochs:
-        run_training(cfg, out, task=task, resume=done > 0, progress=False, stop_after_epochs=chunk)
-        done = min(cfg.n_epochs, done + chunk)
-        trainer = Trainer(cfg, task)
-        trainer.load_state_dict(torch.load(out / "checkpoint.pt", weights_only=False))
-        n = FINAL_EPISODES if done >= cfg.n_epochs else CURVE_EPISODES
-        curve.append((done * cfg.steps_per_epoch, _rollout_stats(trainer, task, n, seed)))
-        trainer.runner.close()
     final = curve[-1][1]
-    th = TABLE_THRESHOLDS[env]
-    x_thr, c_thr = criteria(env, final, th.x_final, act_dim)
-    succ_curve = [{"steps": s, "success": _success(st, x_thr, c_thr)} for s, st in curve]
-    to80 = next((c["steps"] for c in succ_curve if c["success"] >= 0.8), None)
-    surv, xf, a2 = final[:, 0] > 0, final[:, 1], final[:, 2]
+    table = TABLE_THRESHOLDS[env]
+    th = criteria(env, final, table.x_final, act_dim)
+    succ_curve = [{"steps": s, "success": _success(st, th)} for s, st in curve]
+    surv, xf, a2, a2_mean = final[:, 0] > 0, final[:, 1], final[:, 2], final[:, 3]
+
+    def spread(x: np.ndarray) -> dict[str, float]:
+        return {"min": float(x.min()), "mean": float(x.mean()), "max": float(x.max())}
+
     return {
         "env": env,
         "seed": seed,
-        "steps": steps,
+        "steps": kept[-1][0],
         "episodes": len(final),
         "deterministic": True,
         "survival_rate": float(surv.mean()),
-        "final_x": {"min": float(xf.min()), "mean": float(xf.mean()), "max": float(xf.max())},
-        "max_action_sq_per_episode": {
-            "min": float(a2.min()),
-            "mean": float(a2.mean()),
-            "max": float(a2.max()),
-        },
-        "table": {
-            "x_final": th.x_final,
-            "ctrl": th.ctrl,
-            "oracle_success": _success(final, th.x_final, th.ctrl),
-        },
+        "final_x": spread(xf),
+        "max_action_sq_per_episode": spread(a2),
+        "mean_action_sq_per_episode": spread(a2_mean),
+        "table": {"x_final": table.x_final, "ctrl": table.ctrl, "oracle_success": _success(final, table)},
         "action_dim_max_sq": act_dim,
         "recalibrated": {
-            "x_final": x_thr,
-            "ctrl": c_thr,
-            "ctrl_vacuous": bool(c_thr >= act_dim),
-            "oracle_success": _success(final, x_thr, c_thr),
+            "x_final": th.x_final,
+            "ctrl": th.ctrl,
+            "ctrl_vacuous": bool(th.ctrl >= act_dim),
+            "ctrl_mean": th.ctrl_mean,
+            "oracle_success": _success(final, th),
         },
         "curve": succ_curve,
-        "steps_to_80": to80,
+        "steps_to_80": next((c["steps"] for c in succ_curve if c["success"] >= 0.8), None),
     }
 
 
@@ -153,25 +193,42 @@ def _calibrate_star(job: tuple[str, int, int, int, str]) -> dict[str, Any]:
     return calibrate_one(*job)
 
 
+def _merged(out: Path, rows: list[dict[str, Any]], command: str) -> tuple[list[dict[str, Any]], list[str]]:
+    """The envs of an existing ``calibration.json`` made by this code, with ``rows`` replacing theirs, and
+    the commands behind them; another code's file is replaced whole."""
+    old = read_json(out) if out.is_file() else None
+    if not old or old.get("code_hash") != provenance.code_hash():
+        return rows, [command]
+    ran = {r["env"] for r in rows}
+    kept = [e for e in old.get("envs", []) if e["env"] not in ran]
+    commands = [c for c in old.get("commands", [old.get("command")]) if c and c != command]
+    return kept + rows, [*commands, command]
+
+
 def calibrate(args: argparse.Namespace) -> int:
-    """Calibrate each env of ``args.env`` (one worker process each) and write ``OUT/calibration.json``."""
+    """Calibrate each env of ``args.env`` (one worker process each) into ``OUT/calibration.json`` (merged
+    with the other envs of a file made by the same code)."""
     out = Path(args.out) / "calibration.json"
     jobs = [(env, args.calibration_steps, args.calibration_every, 0, args.runs_dir) for env in args.env]
     done = dict(imap_processes(_calibrate_star, jobs, args.workers))
+    command = command_line(args)
+    envs, commands = _merged(out, [done[i] for i in range(len(jobs))], command)
     atomic_write_json(
         out,
         {
-            "command": command_line(args),
+            "command": command,
+            "commands": commands,
             **provenance.current(),
             "versions": provenance.package_versions(),
             "deterministic": True,
             "protocol": "App. A.2 with deterministic evaluation: train the Oracle (table weights) for "
             "calibration_steps, evaluating its mean-action policy every calibration_every steps "
             f"({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the end); final x: the table's threshold "
-            f"if >= {PASS:.0%} of the final episodes pass it (Hopper, Walker2d: always the table's), else "
-            "their 10th percentile; ctrl: the 95th percentile of the per-episode max ||a||^2 of the episodes "
-            "passing x (>= action dim: vacuous); the curve judges every checkpoint by the final criteria",
-            "envs": [done[i] for i in range(len(jobs))],
+            "if >= 95 % of the final episodes pass it (Hopper, Walker2d: always the table's), else their 5th "
+            "percentile; ctrl: the 95th percentile of the per-episode max ||a||^2 of the episodes passing x; "
+            "where that is the action dim (no per-step limit binds), ctrl_mean: the 95th percentile of the "
+            "per-episode mean ||a||^2; the curve judges every kept policy by the final criteria",
+            "envs": envs,
         },
     )
     print(out.read_text())

@@ -29,10 +29,13 @@ LEVELS = {"easy": (0.0, 1.0), "hard": (-1.0, 1.0)}
 
 @dataclass(frozen=True)
 class Thresholds:
-    """Success thresholds: final x beyond ``x_final``; ``||a_t||^2 <= ctrl`` at every step."""
+    """Success thresholds: final x beyond ``x_final``; ``||a_t||^2 <= ctrl`` at every step; and, where set,
+    the episode's mean ``||a_t||^2 <= ctrl_mean`` (for envs whose converged Oracle saturates the action box
+    at some step of every episode, so that no per-step limit binds)."""
 
     x_final: float
     ctrl: float
+    ctrl_mean: float | None = None
 
 
 #: tab:definition, read as ``-||a||^2 >= -ctrl`` on the raw action.
@@ -97,6 +100,8 @@ def make_success(th: Thresholds) -> Callable[[Episode], bool]:
         if ep.length < EPISODE_STEPS or ep.terminated:
             return False
         if float(ep.infos[-1]["x_position"]) <= th.x_final:
+            return False
+        if th.ctrl_mean is not None and float(-np.mean(ep.terms["ctrl"])) > th.ctrl_mean:
             return False
         return bool(np.all(ep.terms["ctrl"] >= -th.ctrl))
 

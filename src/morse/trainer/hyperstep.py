@@ -91,7 +91,7 @@ def hyper_step(
     def kl(th: list[torch.Tensor]) -> torch.Tensor:
         return learner.policy_kl(dict(zip(names, th, strict=True)), batch)
 
-    first_order = cfg.curvature in ("neumann", "identity")
+    series = cfg.curvature in ("neumann", "identity")
     sol = solve_inverse(
         inner,
         outer,
@@ -100,7 +100,7 @@ def hyper_step(
         curvature=cfg.curvature,
         kl=kl,
         damping=cfg.curvature_damping,
-        iters=cfg.neumann_steps if first_order else cfg.cg_iters,
+        iters=cfg.neumann_steps if series else cfg.cg_iters,
         neumann_lr=cfg.neumann_lr,
     )
     if sol.skipped:
