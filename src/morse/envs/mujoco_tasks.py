@@ -4,11 +4,12 @@
 Gymnasium v5 environments with 100-step episodes. Terms: ``forward`` (dx/dt, the env's ``x_velocity``),
 ``ctrl`` (``-||a||^2`` of the action as applied, i.e. clipped to [-1, 1]) and, for Hopper and Walker2d,
 ``survival`` (+1 per step; the env terminates when unhealthy). Success: the episode survives all 100 steps,
-its final ``x_position`` is beyond the task's threshold, and ``-||a_t||^2`` stays within the control
-threshold at every step. Oracle weights are the table's.
+its final ``x_position`` is beyond the task's threshold, and ``||a_t||^2`` stays within the control
+threshold at every step (Hopper: the episode's mean ``||a_t||^2``, see ``THRESHOLDS``). Oracle weights are
+the table's.
 
-Thresholds: ``TABLE_THRESHOLDS`` are the paper's; ``THRESHOLDS`` are the ones used, recalibrated by the
-protocol of App. A.2 where the table's fail (see ``results/mujoco/calibration.json`` for the measurements).
+Thresholds: ``TABLE_THRESHOLDS`` are the paper's; ``THRESHOLDS`` are the ones used, from the paper's
+protocol (App. A.2) with deterministic evaluation (``results/calibration/calibration.json``).
 """
 
 from __future__ import annotations
@@ -44,18 +45,22 @@ TABLE_THRESHOLDS = {
     "hopper": Thresholds(0.8, 0.004),
     "walker2d": Thresholds(0.8, 0.006),
 }
-#: Thresholds in use, from ``morse experiment mujoco --calibrate`` (results/mujoco/calibration.json): the
-#: Oracle trained 1M steps with our PPO meets none of the table's control thresholds (its actions hit the
-#: box, ``||a||^2 = dim``, at some step of every episode), nor HalfCheetah's x > 5 (it reaches 0.87 on
-#: average) nor Walker2d's x > 0.8 (it learns to stand: final x 0.09 on average). Hopper's and Walker2d's
-#: recalibrated control limits equal the action dimension, i.e. they cannot bind; Walker2d's task reduces to
-#: "survive 100 steps and end at x > 0": a survival task, not a walking one, until its Oracle walks (trained
-#: to 1.23M steps it still stands: results/mujoco/walker2d_oracle_long.json).
+#: Thresholds in use: ``morse experiment mujoco --calibrate`` (``results/calibration/calibration.json``), the
+#: Oracle's mean-action policy on 320 fresh episodes after 3M (Hopper, Walker2d) / 6M (HalfCheetah) steps.
+#: Hopper and Walker2d keep the paper's x > 0.8 (both Oracles walk: final x 1.10-1.19 and 2.03-2.11);
+#: HalfCheetah's Oracle does not reach the paper's x > 5 in 100 steps (final x 1.51-2.11), so its x is the
+#: 5th percentile of the Oracle's. The control limits are the 95th percentile of the Oracle's per-episode
+#: largest ||a_t||^2; Hopper's Oracle saturates the box (||a_t||^2 = 3 = dim) at some step of every
+#: episode, so no per-step limit binds there and its limit is on the episode's mean ||a_t||^2 instead.
 THRESHOLDS = {
-    "halfcheetah": Thresholds(0.28, 3.218),  # Oracle success 0.90 (table's: 0.00)
-    "hopper": Thresholds(0.8, 3.0),  # Oracle success 0.99 (table's: 0.00)
-    "walker2d": Thresholds(0.0, 6.0),  # Oracle success 0.96 (table's: 0.00)
+    "halfcheetah": Thresholds(1.78, 1.332),  # Oracle success 0.91 (table's: 0.00)
+    "hopper": Thresholds(0.8, 3.0, ctrl_mean=1.927),  # Oracle success 0.95 (table's: 0.00)
+    "walker2d": Thresholds(0.8, 5.822),  # Oracle success 0.95 (table's: 0.00)
 }
+#: Env steps per run (the task default and the headline's budget): the smallest multiple of 0.5M that is
+#: at least 1M and 1.5x the Oracle's env steps to 80 % success in the calibration (Hopper <= 0.25M,
+#: Walker2d 1.23M, HalfCheetah 3.44M).
+BUDGETS = {"halfcheetah": 5_500_000, "hopper": 1_000_000, "walker2d": 2_000_000}
 
 _SPECS: dict[str, dict[str, Any]] = {
     "halfcheetah": {
@@ -133,7 +138,8 @@ def mujoco_task(name: str, level: str = "easy", thresholds: Thresholds | None = 
         success=make_success(th),
         bounds=LEVELS[level],
         oracle=spec["oracle"],
-        description=f"{env_id}, {EPISODE_STEPS} steps: final x > {th.x_final}, ||a||^2 <= {th.ctrl} per step",
+        description=f"{env_id}, {EPISODE_STEPS} steps: final x > {th.x_final}, ||a||^2 <= {th.ctrl} per step"
+        + ("" if th.ctrl_mean is None else f", mean ||a||^2 <= {th.ctrl_mean}"),
         defaults={
             "algo": "ppo",
             "n_envs": 32,
@@ -144,7 +150,7 @@ def mujoco_task(name: str, level: str = "easy", thresholds: Thresholds | None = 
             # ``morse`` gate only waits for weights with P > 0 (see Trainer._inner_still_improving).
             "wait_needs_success": True,
             "episode_steps": EPISODE_STEPS,
-            "total_steps": 1_000_000,
+            "total_steps": BUDGETS[name],
             "ppo_config": {"n_epochs": hp["n_epochs"]},
         },
     )
