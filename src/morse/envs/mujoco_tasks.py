@@ -58,9 +58,10 @@ THRESHOLDS = {
     "walker2d": Thresholds(0.8, 5.822),  # Oracle success 0.95 (table's: 0.00)
 }
 #: Env steps per run (the task default and the headline's budget): the smallest multiple of 0.5M that is
-#: at least 1M and 1.5x the Oracle's env steps to 80 % success in the calibration (Hopper <= 0.25M,
-#: Walker2d 1.23M, HalfCheetah 3.44M).
-BUDGETS = {"halfcheetah": 5_500_000, "hopper": 1_000_000, "walker2d": 2_000_000}
+#: at least 1.5x the Oracle's env steps to 80 % success in the calibration (Hopper <= 0.25M, Walker2d 1.23M,
+#: HalfCheetah 3.44M) and gives the explorer at least 4 checks (4 x explore_every epochs of 32 x 512 steps:
+#: Hopper and HalfCheetah 1.64M, Walker2d 3.28M).
+BUDGETS = {"halfcheetah": 5_500_000, "hopper": 2_000_000, "walker2d": 3_500_000}
 
 _SPECS: dict[str, dict[str, Any]] = {
     "halfcheetah": {
