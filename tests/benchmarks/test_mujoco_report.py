@@ -119,3 +119,23 @@ def test_skip_rates_per_cell():
     runs = [{"outer_steps": 100, "neumann_skips": 1}, {"outer_steps": 50, "neumann_skips": 5}]
     assert skip_rates(runs) == "6/150 (4.0 %), worst run 10.0 %"
     assert skip_rates([{"outer_steps": 0}]) == "-"
+
+
+def test_report_pairs_gradient_with_constant_by_seed(tmp_path):
+    rng = np.random.default_rng(1)
+    runs = [_run(m, s, rng) for m in ("Gradient", "Constant") for s in range(3)]
+    for r in runs:
+        r["success_rate"] = float(r["method"] == "Gradient" or r["seed"] == 0)  # Constant wins only seed 0
+    data = {
+        "command": "t",
+        "commit": "abc",
+        "runs": runs,
+        "summary": summarize_by(["env", "level", "method"])(runs),
+    }
+    write_report(data, tmp_path, "morse experiment mujoco --report-only")
+    rows = json.loads((tmp_path / "paired.json").read_text())["gradient_vs_constant"]
+    assert [(r["reference"], r["method"], r["n"], r["wins"], r["ties"]) for r in rows] == [
+        ("Gradient", "Constant", 3, 2, 1)
+    ]
+    assert rows[0]["diff"] == 2 / 3
+    assert "success of Gradient minus the method's" in (tmp_path / "table.md").read_text()

@@ -218,6 +218,9 @@ def write_report(
         )
     paired = paired_stats(runs)
     lines += paired_table(paired)
+    # The gradient's own contribution: Gradient minus Constant from the same initial weights (same seeds).
+    grad_vs_const = [r for r in paired_stats(runs, reference="Gradient") if r["method"] == "Constant"]
+    lines += paired_table(grad_vs_const)
     landing = landing_stats(runs)
     lines += landing_table(landing)
     speed = speed_stats(runs)
@@ -226,7 +229,7 @@ def write_report(
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
     atomic_write_json(out / "landing.json", {**meta, "groups": landing})
     atomic_write_json(out / "speed.json", {**meta, "groups": speed})
-    atomic_write_json(out / "paired.json", {**meta, "groups": paired})
+    atomic_write_json(out / "paired.json", {**meta, "groups": paired, "gradient_vs_constant": grad_vs_const})
     try:
         _plot_curves(data, out)
         _plot_weights(data, out)
