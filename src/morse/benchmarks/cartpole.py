@@ -86,17 +86,21 @@ def run(args: argparse.Namespace) -> int:
         for pt in grid_points
     ]
     extra = {"task": "cartpole-mo", "steps": args.steps, "seeds": args.seeds}
-    data = run_experiment(
-        specs,
-        results,
-        args.runs_dir,
-        command,
-        args.workers,
-        summarize_fn=_summary,
-        extra=extra,
-        allow_mixed=args.allow_mixed,
-        refuse_dirty=True,
-    )
+
+    def run(run_specs: list[RunSpec], extra: dict[str, Any]) -> dict[str, Any]:
+        return run_experiment(
+            run_specs,
+            results,
+            args.runs_dir,
+            command,
+            args.workers,
+            summarize_fn=_summary,
+            extra=extra,
+            allow_mixed=args.allow_mixed,
+            refuse_dirty=True,
+        )
+
+    data = run(specs, extra)
     if grid_points:
         grid_runs = [r for r in data["runs"] if r["method"] == "grid-point"]
         best = max(grid_runs, key=lambda r: (r["success_rate"], r["key"]))
@@ -115,17 +119,7 @@ def run(args: argparse.Namespace) -> int:
             RunSpec(f"{GRID_LABEL}/s{s}", GRID_LABEL, _config("constant", s, args.steps, best_w))
             for s in range(args.seeds)
         ]
-        data = run_experiment(
-            specs2,
-            results,
-            args.runs_dir,
-            command,
-            args.workers,
-            summarize_fn=_summary,
-            extra=extra,
-            allow_mixed=args.allow_mixed,
-            refuse_dirty=True,
-        )
+        data = run(specs2, extra)
     write_report(data, out, args.allow_mixed)
     print((out / "table.md").read_text())
     return 0
