@@ -165,3 +165,17 @@ def test_runner_state_continues_the_episodes_in_progress(workers, backend):
         assert [r.length for r in ra] == [r.length for r in rb] and a.take_released() == b.take_released()
     a.close()
     b.close()
+
+
+def test_rollout_records_the_final_observation_of_each_time_limit_truncation():
+    """Coin successes hit the 40-step limit (final obs 1.0, then reset to 0); failures terminate and are not
+    bootstrapped: the batch lists exactly the truncated steps, with the pre-reset observation."""
+    runner = TaskRunner(coin_task(), 8, seed=5)
+    batch, recs = runner.collect(_zeros, 3 * LONG, 0)
+    idx = batch.truncated_index
+    assert idx.shape[0] == sum(r.success for r in recs) > 0
+    assert torch.all(batch.dones[idx[:, 0], idx[:, 1]] == 1.0)
+    torch.testing.assert_close(batch.truncated_obs, torch.ones(idx.shape[0], 1))
+    n_done = int(batch.dones.sum())
+    assert n_done > idx.shape[0]  # the terminated failures are not in the list
+    runner.close()

@@ -45,3 +45,23 @@ def test_running_norm_matches_batch_statistics():
     np.testing.assert_allclose(norm.var, x.var(0), rtol=1e-3)
     z = norm(x)
     assert abs(z.mean()) < 1e-2 and abs(z.std() - 1) < 1e-2
+
+
+def test_bootstrap_truncated_adds_discounted_final_values_to_the_heuristic_heads_only():
+    from morse.inner.storage import RolloutBatch, bootstrap_truncated
+
+    r = torch.ones(4, 3, 3)
+    batch = RolloutBatch(
+        obs=torch.zeros(4, 3, 2), actions=torch.zeros(4, 3, 1), logp=torch.zeros(4, 3), rewards=r,
+        dones=torch.zeros(4, 3), last_obs=torch.zeros(3, 2),
+        truncated_index=torch.tensor([[1, 2], [3, 0]]), truncated_obs=torch.tensor([[1.0, 0.0], [2.0, 0.0]]),
+    )  # fmt: skip
+    values = lambda o: o[:, :1] * torch.tensor([100.0, 10.0, -1.0])  # noqa: E731  [M, K]
+    out = bootstrap_truncated(batch, values, gamma=0.5)
+    expected = torch.ones(4, 3, 3)
+    expected[1, 2, 1:] += 0.5 * torch.tensor([10.0, -1.0])
+    expected[3, 0, 1:] += 0.5 * torch.tensor([20.0, -2.0])
+    torch.testing.assert_close(out, expected)
+    assert torch.equal(batch.rewards, torch.ones(4, 3, 3))  # the batch's own rewards are not modified
+    batch.truncated_index, batch.truncated_obs = torch.zeros(0, 2, dtype=torch.long), torch.zeros(0, 2)
+    assert bootstrap_truncated(batch, values, 0.5) is batch.rewards

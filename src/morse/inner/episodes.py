@@ -47,12 +47,15 @@ class StepOut:
         success: 1 where a successful episode ended at this step (``R_task``), ``[N]``.
         done: 1 where an episode ended at this step (terminated or truncated), ``[N]``.
         finished: ``((start, env), record)`` of every recorded episode that ended at this step.
+        truncated: ``{env: final raw observation}`` of the recorded episodes that hit their time limit
+            without terminating (the state the critic bootstraps from).
     """
 
     terms: np.ndarray
     success: np.ndarray
     done: np.ndarray
     finished: list[tuple[Key, EpisodeRecord]]
+    truncated: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 class EnvSlots:
@@ -125,6 +128,8 @@ class EnvSlots:
                     record = self._close(tr, nxt, bool(terminated), bool(truncated))
                     out.success[i] = float(record.success)
                     out.finished.append(((tr.start, i), record))
+                    if truncated and not terminated:
+                        out.truncated[i] = nxt
                 nxt = self.check_obs(self.envs.reset(i)[0], i, where)
                 self.traces[i] = self._open(self.t + 1) if reopen else None
             self.obs[i] = nxt

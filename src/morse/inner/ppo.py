@@ -23,7 +23,7 @@ from torch import nn
 from morse.inner.base import SurrogateObjectives
 from morse.inner.normalize import RunningNorm
 from morse.inner.policy import Actor, Critic, orthogonal_init
-from morse.inner.storage import RolloutBatch, gae
+from morse.inner.storage import RolloutBatch, bootstrap_truncated, gae
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,8 @@ class PPOConfig:
         normalize_advantage: Normalise the shaped advantage over the whole batch (in the update and in ``G``).
         normalize_obs: Running observation normalisation.
         normalize_returns: Regress each value head on its return normalised by running statistics.
+        bootstrap_truncation: At a time-limit truncation, add ``gamma * V_k(s_final)`` to each heuristic
+            reward (:func:`morse.inner.storage.bootstrap_truncated`); off: a time limit is a terminal state.
         l2: L2 coefficient on the actor, applied by the update and inside ``G`` (0: none, as SB3 and
             CleanRL).
         hidden: Hidden widths of actor and critic.
@@ -63,6 +65,7 @@ class PPOConfig:
     normalize_advantage: bool = True
     normalize_obs: bool = True
     normalize_returns: bool = True
+    bootstrap_truncation: bool = True
     l2: float = 0.0
     hidden: tuple[int, ...] = (64, 64)
     log_std_init: float = 0.0
@@ -120,6 +123,8 @@ class PPO(SurrogateObjectives):
 
     @torch.no_grad()
     def prepare(self, batch: RolloutBatch) -> RolloutBatch:
+        if self.cfg.bootstrap_truncation:
+            batch.rewards = bootstrap_truncated(batch, self.values, self.cfg.gamma)
         batch.values = self.values(batch.obs)
         batch.last_values = self.values(batch.last_obs)
         batch.advantages, batch.returns = gae(

@@ -16,7 +16,7 @@ import torch
 
 from morse.inner.base import SurrogateObjectives
 from morse.inner.policy import Actor, Critic
-from morse.inner.storage import RolloutBatch, discounted_returns
+from morse.inner.storage import RolloutBatch, bootstrap_truncated, discounted_returns
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,8 @@ class ReinforceConfig:
             ratio surrogate, 15 (and 5) steps per batch made runs collapse after reaching success (measured on
             cartpole-mo, seed 0: 1.0 -> 0.0 within 10 epochs), so the default is 1: plain REINFORCE.
         gamma: Discount.
+        bootstrap_truncation: At a time-limit truncation, add ``gamma * V_k(s_final)`` to each heuristic
+            reward (:func:`morse.inner.storage.bootstrap_truncated`); off: a time limit is a terminal state.
         hidden: Hidden widths of actor and critic.
     """
 
@@ -39,6 +41,7 @@ class ReinforceConfig:
     l2: float = 0.25
     n_epochs: int = 1
     gamma: float = 0.99
+    bootstrap_truncation: bool = True
     hidden: tuple[int, ...] = (64, 64)
 
 
@@ -62,6 +65,8 @@ class Reinforce(SurrogateObjectives):
 
     @torch.no_grad()
     def prepare(self, batch: RolloutBatch) -> RolloutBatch:
+        if self.cfg.bootstrap_truncation:
+            batch.rewards = bootstrap_truncated(batch, self.critic, self.cfg.gamma)
         batch.values = self.critic(batch.obs)
         batch.last_values = self.critic(batch.last_obs)
         batch.returns = discounted_returns(batch.rewards, batch.dones, batch.last_values, self.cfg.gamma)

@@ -73,6 +73,7 @@ class _Rollout:
         self.dones = np.zeros((n_steps, n), dtype=np.float32)
         self.actions: list[torch.Tensor] = []
         self.logp: list[torch.Tensor] = []
+        self.truncated: list[tuple[int, int, np.ndarray]] = []  # (t, env, final raw obs)
 
     def add(self, t: int, obs: np.ndarray, actions: torch.Tensor, logp: torch.Tensor, out: StepOut) -> None:
         self.obs[t] = obs
@@ -81,8 +82,15 @@ class _Rollout:
         self.rewards[t, :, 0] = out.success
         self.rewards[t, :, 1:] = out.terms
         self.dones[t] = out.done
+        self.truncated += [(t, i, o) for i, o in out.truncated.items()]
 
-    def batch(self, last_obs: np.ndarray) -> RolloutBatch:
+    def batch(self, last_obs: np.ndarray, transform: ObsTransform) -> RolloutBatch:
+        """The rollout as a batch; ``transform`` (frozen) maps the truncated episodes' final observations to
+        policy space as ``last_obs`` already is."""
+        idx = torch.tensor([(t, i) for t, i, _ in self.truncated], dtype=torch.long).reshape(-1, 2)
+        final = np.zeros((len(self.truncated), self.obs.shape[-1]), dtype=np.float32)
+        if self.truncated:
+            final = transform(np.stack([o for _, _, o in self.truncated]), False)
         return RolloutBatch(
             obs=torch.as_tensor(self.obs),
             actions=torch.stack(self.actions),
@@ -90,6 +98,8 @@ class _Rollout:
             rewards=torch.as_tensor(self.rewards),
             dones=torch.as_tensor(self.dones),
             last_obs=torch.as_tensor(last_obs),
+            truncated_index=idx,
+            truncated_obs=torch.as_tensor(final, dtype=torch.float32),
         )
 
 
@@ -246,7 +256,7 @@ class TaskRunner:
         if not self.persistent:
             self.order.cut(frontier)  # the episodes still running are cut: so are the ones begun after them
         self._check_progress(n_steps)
-        return buf.batch(transform(self.slots.obs, False)), records
+        return buf.batch(transform(self.slots.obs, False), transform), records
 
     def take_released(self) -> list[tuple[int, EpisodeRecord]]:
         """``(start step, record)`` of the episodes released since the last call, in start order: every

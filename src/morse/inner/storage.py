@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +24,9 @@ class RolloutBatch:
         last_values: Values at ``last_obs``, ``[N, K]`` (filled by the learner).
         advantages: Per-component advantages, ``[T, N, K]`` (filled by the learner).
         returns: Per-component value targets, ``[T, N, K]`` (filled by the learner).
+        truncated_index: ``(t, env)`` of the steps where an episode hit its time limit without
+            terminating, ``[M, 2]``.
+        truncated_obs: Those episodes' final observations (policy space), ``[M, obs_dim]``.
     """
 
     obs: torch.Tensor
@@ -35,6 +39,8 @@ class RolloutBatch:
     last_values: torch.Tensor | None = None
     advantages: torch.Tensor | None = None
     returns: torch.Tensor | None = None
+    truncated_index: torch.Tensor = field(default_factory=lambda: torch.zeros(0, 2, dtype=torch.long))
+    truncated_obs: torch.Tensor | None = None
 
     @property
     def n_steps(self) -> int:
@@ -62,6 +68,32 @@ class EpisodeRecord:
     success: bool
     length: int
     term_sums: dict[str, float] = field(default_factory=dict)
+
+
+def bootstrap_truncated(
+    batch: RolloutBatch, values: Callable[[torch.Tensor], torch.Tensor], gamma: float
+) -> torch.Tensor:
+    """Rewards with ``gamma * V_k(s_final)`` added to each heuristic component at the steps where an
+    episode hit its time limit without terminating (SB3's and rsl-rl's time-out bootstrapping), ``[T, N, K]``.
+
+    A time limit ends the episode, not the task the dense terms describe, so their returns go on past it.
+    The task component (index 0) is left as it is: success is judged once per episode, at its end.
+
+    Args:
+        batch: The rollout; ``truncated_index`` ``[M, 2]`` and ``truncated_obs`` ``[M, obs_dim]``.
+        values: ``obs [M, obs_dim] -> [M, K]``, values in reward units.
+        gamma: Discount.
+
+    Returns:
+        A new rewards tensor (``batch.rewards`` itself when nothing was truncated).
+    """
+    if batch.truncated_obs is None or batch.truncated_index.shape[0] == 0:
+        return batch.rewards
+    t, i = batch.truncated_index[:, 0], batch.truncated_index[:, 1]
+    rewards = batch.rewards.clone()
+    v = values(batch.truncated_obs)
+    rewards[t, i, 1:] += gamma * v[:, 1:]
+    return rewards
 
 
 def discounted_returns(
