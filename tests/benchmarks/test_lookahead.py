@@ -43,7 +43,7 @@ def test_fisher_hypergradient_predicts_the_next_update_where_the_hessian_is_inde
 
 def test_lookahead_cli_writes_its_results_file(tmp_path, monkeypatch):
     monkeypatch.setattr("morse.tasks.registry._REGISTRY", {"pointmass": lambda **_: pointmass_task()})
-    monkeypatch.setattr("morse.tasks.registry._load_builtin", lambda: None)
+    monkeypatch.setattr("morse.tasks.registry._BUILTIN", {})
     out = tmp_path / "la"
     args = [
         "bench",

@@ -119,3 +119,36 @@ def test_registry_and_file_specs(tmp_path):
         make_task(f"{f}:missing")
     with pytest.raises(TaskError, match=r"does not exist"):
         make_task(f"{tmp_path / 'nope.py'}:build")
+
+
+def test_shipped_tasks_resolve_lazily_and_a_missing_extra_names_task_module_and_extra(monkeypatch):
+    import importlib
+    import sys
+
+    from morse.tasks import registry
+
+    assert {"hopper", "walker2d", "halfcheetah", "pendulum-mo"} <= set(registered())
+    assert make_task("hopper", level="hard").name == "hopper-hard"
+    real = importlib.import_module
+
+    def no_mujoco(name, *args):
+        if name == "morse.envs.mujoco_tasks":
+            raise ModuleNotFoundError("No module named 'mujoco'", name="mujoco")
+        return real(name, *args)
+
+    monkeypatch.setattr(registry.importlib, "import_module", no_mujoco)
+    with pytest.raises(
+        TaskError, match=r"task 'walker2d' needs the 'mujoco' extra \(missing module 'mujoco'\)"
+    ):
+        make_task("walker2d")
+    assert "morse.tasks.registry" in sys.modules
+
+
+def test_env_modules_never_import_the_registry():
+    """Layering: envs build on Task; the registry names them as entry points, not the other way round."""
+    from pathlib import Path
+
+    import morse.envs
+
+    for f in Path(morse.envs.__file__).parent.glob("*.py"):
+        assert "morse.tasks.registry" not in f.read_text(), f"{f.name} imports the task registry"

@@ -14,7 +14,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from morse.tasks.registry import register
 from morse.tasks.task import Episode, Task
 
 EPISODE_STEPS = 200
@@ -195,6 +194,3 @@ def cartpole_balance_task(bounds: tuple[float, float] = (0.0, 1.0)) -> Task:
         },
     )
 
-
-register("pendulum-mo", pendulum_task)
-register("cartpole-balance", cartpole_balance_task)

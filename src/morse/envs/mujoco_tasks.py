@@ -21,7 +21,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from morse.tasks.registry import register
 from morse.tasks.task import Episode, Task, TaskError
 
 EPISODE_STEPS = 100
@@ -156,6 +155,3 @@ def mujoco_task(name: str, level: str = "easy", thresholds: Thresholds | None = 
         },
     )
 
-
-for _name in _SPECS:
-    register(_name, lambda level="easy", thresholds=None, _n=_name: mujoco_task(_n, level, thresholds))

@@ -4,13 +4,24 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
-from morse.benchmarks.landscapes import Landscape
 from morse.plotting.figure import pyplot, save_figure
+
+
+class Landscape(Protocol):
+    """What the figures read of a landscape (:class:`morse.benchmarks.landscapes.Landscape` has it)."""
+
+    name: str
+    seed: int
+    argmax: Sequence[float]
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """Values at ``x`` ``[..., 2]``, shape ``[...]``."""
+        ...
 
 _GRID = 161
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import importlib
 import importlib.util
 from collections.abc import Callable
 from pathlib import Path
@@ -9,29 +11,50 @@ from typing import Any
 
 from morse.tasks.task import Task, TaskError
 
+#: Tasks the user registered (:func:`register`), by name.
 _REGISTRY: dict[str, Callable[..., Task]] = {}
+
+#: The shipped tasks as entry points ``(module, factory, fixed kwargs)``, imported on first use: the env
+#: modules build on :class:`Task` and never import this registry (the layering stays one-way), and a
+#: task whose extra is missing fails with its name and the extra rather than vanishing from the list.
+_BUILTIN: dict[str, tuple[str, str, dict[str, Any], str | None]] = {
+    "cartpole-mo": ("morse.envs.cartpole_mo", "cartpole_mo_task", {}, None),
+    "pendulum-mo": ("morse.envs.classic_control", "pendulum_task", {}, None),
+    "cartpole-balance": ("morse.envs.classic_control", "cartpole_balance_task", {}, None),
+    "hopper": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "hopper"}, "mujoco"),
+    "walker2d": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "walker2d"}, "mujoco"),
+    "halfcheetah": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "halfcheetah"}, "mujoco"),
+}
 
 
 def register(name: str, factory: Callable[..., Task]) -> None:
-    """Register ``factory(**kwargs) -> Task`` under ``name``."""
+    """Register ``factory(**kwargs) -> Task`` under ``name`` (shadows a shipped task of that name)."""
     _REGISTRY[name] = factory
 
 
 def registered() -> list[str]:
-    _load_builtin()
-    return sorted(_REGISTRY)
+    """Names of the shipped and the registered tasks."""
+    return sorted({*_BUILTIN, *_REGISTRY})
 
 
-def _load_builtin() -> None:
-    if "cartpole-mo" not in _REGISTRY:
-        from morse.envs.cartpole_mo import cartpole_mo_task
+def _builtin_factory(name: str) -> Callable[..., Task]:
+    """The shipped task's factory, its module imported now.
 
-        register("cartpole-mo", cartpole_mo_task)
-    importlib.import_module("morse.envs.classic_control")  # registers pendulum-mo, cartpole-balance
-    try:  # MuJoCo tasks register themselves when their module is present
-        importlib.import_module("morse.envs.mujoco_tasks")
-    except ModuleNotFoundError:
-        pass
+    Raises:
+        TaskError: The module's extra is not installed (names the task, the missing module and the extra).
+    """
+    module, attr, fixed, extra = _BUILTIN[name]
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if extra is None or exc.name is None or exc.name.startswith("morse"):
+            raise
+        raise TaskError(
+            f"task {name!r} needs the {extra!r} extra (missing module {exc.name!r}): "
+            f"pip install 'morse-rl[{extra}]'"
+        ) from exc
+    factory = getattr(mod, attr)
+    return functools.partial(factory, **fixed) if fixed else factory
 
 
 def make_task(spec: str | Task, **kwargs: Any) -> Task:
@@ -48,9 +71,10 @@ def make_task(spec: str | Task, **kwargs: Any) -> Task:
     """
     if isinstance(spec, Task):
         return spec
-    _load_builtin()
     if spec in _REGISTRY:
         task = _REGISTRY[spec](**kwargs)
+    elif spec in _BUILTIN:
+        task = _builtin_factory(spec)(**kwargs)
     elif ":" in spec and spec.split(":", 1)[0].endswith(".py"):
         path, fn_name = spec.split(":", 1)
         file = Path(path)
@@ -68,7 +92,7 @@ def make_task(spec: str | Task, **kwargs: Any) -> Task:
         task = factory(**kwargs)
     else:
         raise TaskError(
-            f"unknown task {spec!r}; registered: {', '.join(sorted(_REGISTRY))}, or give 'file.py:function'"
+            f"unknown task {spec!r}; registered: {', '.join(registered())}, or give 'file.py:function'"
         )
     if not isinstance(task, Task):
         raise TaskError(f"task spec {spec!r} returned {type(task).__name__}, not a morse.Task")
