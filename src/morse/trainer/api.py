@@ -126,9 +126,35 @@ def run_training(
     t0 = time.perf_counter()
     run = RunDir(out if out is not None else tempfile.mkdtemp(prefix="morse-run-"))
     trainer = Trainer(config, task)
-    history: list[dict[str, Any]] = []
     made_by = {**provenance.current(), "versions": provenance.package_versions()}
-    state = None
+    history = _open_run(run, config, trainer, resume, made_by)
+    _train_epochs(run, config, trainer, history, made_by["code_hash"], progress, stop_after_epochs)
+    names = trainer.names
+    initial = dict(zip(names, map(float, trainer.init_weights), strict=True))
+    if trainer.epoch < config.n_epochs:  # stopped early: no final evaluation, no summary
+        weights = trainer.weights_dict()
+        return TrainResult(
+            weights, initial, weights, float("nan"), history, run.path, trainer.log.env_steps,
+            time.perf_counter() - t0, made_by["code_hash"],
+        )  # fmt: skip
+    summary = _finish_run(config, trainer, initial)
+    summary["wall_s"] = time.perf_counter() - t0
+    run.write_summary({**summary, **made_by})
+    trainer.runner.close()
+    return TrainResult(
+        summary["final_weights"], initial, summary["best_weights"], summary["success_rate"], history,
+        run.path, trainer.log.env_steps, summary["wall_s"], made_by["code_hash"],
+    )  # fmt: skip
+
+
+def _open_run(
+    run: RunDir, config: TrainConfig, trainer: Trainer, resume: bool, made_by: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """Load the checkpoint to resume from (same config, same code) or start the run's files afresh.
+
+    Returns:
+        The metrics rows of the epochs already done (empty for a fresh run).
+    """
     if resume:
         _check_same_config(run, config)
         state = run.load_checkpoint()
@@ -138,23 +164,43 @@ def run_training(
             trainer.load_state_dict(state)
             history = [r for r in run.read_metrics() if r["epoch"] < trainer.epoch]
             run.write_metrics(history)
-    if state is None:  # a fresh run (or a resume with no checkpoint yet: it starts over)
-        run.write_config({**config.to_dict(), **made_by})
-        run.write_metrics([])
-    writer = _tb_writer(run, config.tensorboard)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+            return history
+    # A fresh run (or a resume with no checkpoint yet: it starts over).
+    run.write_config({**config.to_dict(), **made_by})
+    run.write_metrics([])
+    return []
 
-        bar = tqdm(
-            total=config.n_epochs * config.steps_per_epoch,
-            initial=trainer.epoch * config.steps_per_epoch,
-            unit="step",
-            desc=f"{trainer.task.name} {config.method}",
-            leave=False,
-            mininterval=0.5,
-            disable=None,  # no bar when stderr is not a terminal (logs, CI)
-        )
+
+def _progress_bar(config: TrainConfig, trainer: Trainer, progress: bool) -> Any:
+    """A tqdm bar over env steps (None without ``progress``; silent when stderr is not a terminal)."""
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=config.n_epochs * config.steps_per_epoch,
+        initial=trainer.epoch * config.steps_per_epoch,
+        unit="step",
+        desc=f"{trainer.task.name} {config.method}",
+        leave=False,
+        mininterval=0.5,
+        disable=None,
+    )
+
+
+def _train_epochs(
+    run: RunDir,
+    config: TrainConfig,
+    trainer: Trainer,
+    history: list[dict[str, Any]],
+    code_hash: str,
+    progress: bool,
+    stop_after_epochs: int | None,
+) -> None:
+    """Run the remaining epochs: each row appended to ``history`` and the metrics file as it comes,
+    checkpoints every ``checkpoint_every`` epochs, at the end and where ``stop_after_epochs`` stops."""
+    writer = _tb_writer(run, config.tensorboard)
+    bar = _progress_bar(config, trainer, progress)
     ran = 0
     with run.metrics_file.open("a") as mf:
         while trainer.epoch < config.n_epochs:
@@ -167,79 +213,45 @@ def run_training(
             if bar is not None:
                 bar.update(config.steps_per_epoch)
                 w = " ".join(f"{k}={v:.2f}" for k, v in row["weights"].items())
-                bar.set_postfix_str(
-                    f"success={row['perf'] if row['perf'] is None else round(row['perf'], 2)} {w}"
-                )
+                perf = row["perf"] if row["perf"] is None else round(row["perf"], 2)
+                bar.set_postfix_str(f"success={perf} {w}")
             ran += 1
             last = trainer.epoch >= config.n_epochs
-            if (
-                trainer.epoch % config.checkpoint_every == 0
-                or last
-                or (stop_after_epochs and ran >= stop_after_epochs)
-            ):
-                run.save_checkpoint({**trainer.state_dict(), "code_hash": made_by["code_hash"]})
-            if stop_after_epochs is not None and ran >= stop_after_epochs and not last:
+            stop = stop_after_epochs is not None and ran >= stop_after_epochs
+            if trainer.epoch % config.checkpoint_every == 0 or last or stop:
+                run.save_checkpoint({**trainer.state_dict(), "code_hash": code_hash})
+            if stop and not last:
                 break
     if bar is not None:
         bar.close()
     if writer is not None:
         writer.close()
-    names = trainer.names
-    initial = dict(zip(names, map(float, trainer.init_weights), strict=True))
-    if trainer.epoch < config.n_epochs:
-        return TrainResult(
-            trainer.weights_dict(),
-            initial,
-            trainer.weights_dict(),
-            float("nan"),
-            history,
-            run.path,
-            trainer.log.env_steps,
-            time.perf_counter() - t0,
-            made_by["code_hash"],
-        )
+
+
+def _finish_run(config: TrainConfig, trainer: Trainer, initial: dict[str, float]) -> dict[str, Any]:
+    """Return to the best point if the method does, evaluate the final policy; the run's summary."""
     returned = trainer.finish()
-    best = (
-        trainer.explorer.best.x
-        if trainer.explorer is not None and trainer.explorer.best.x is not None
-        else None
-    )
-    best_weights = trainer.weights_dict() if best is None else dict(zip(names, map(float, best), strict=True))
-    success = trainer.evaluate() if config.eval_episodes > 0 else float("nan")
+    best = trainer.explorer.best.x if trainer.explorer is not None else None
     final = trainer.weights_dict()
-    run.write_summary(
-        {
-            "task": trainer.task.name,
-            "method": config.method,
-            "algo": config.algo,
-            "seed": config.seed,
-            "final_weights": final,
-            "best_weights": best_weights,
-            "initial_weights": initial,
-            "success_rate": success,
-            "eval_episodes": config.eval_episodes,
-            "returned_to_best": returned,
-            "env_steps": trainer.log.env_steps,
-            "jumps": trainer.log.jumps,
-            "returns": trainer.log.returns,
-            "neumann_skips": trainer.log.neumann_skips,
-            "frozen_steps": trainer.log.frozen_steps,
-            "wall_s": time.perf_counter() - t0,
-            **made_by,
-        }
-    )
-    trainer.runner.close()
-    return TrainResult(
-        final,
-        initial,
-        best_weights,
-        success,
-        history,
-        run.path,
-        trainer.log.env_steps,
-        time.perf_counter() - t0,
-        made_by["code_hash"],
-    )
+    best_weights = final if best is None else dict(zip(trainer.names, map(float, best), strict=True))
+    success = trainer.evaluate() if config.eval_episodes > 0 else float("nan")
+    return {
+        "task": trainer.task.name,
+        "method": config.method,
+        "algo": config.algo,
+        "seed": config.seed,
+        "final_weights": final,
+        "best_weights": best_weights,
+        "initial_weights": initial,
+        "success_rate": success,
+        "eval_episodes": config.eval_episodes,
+        "returned_to_best": returned,
+        "env_steps": trainer.log.env_steps,
+        "jumps": trainer.log.jumps,
+        "returns": trainer.log.returns,
+        "neumann_skips": trainer.log.neumann_skips,
+        "frozen_steps": trainer.log.frozen_steps,
+    }
 
 
 def train(
