@@ -3,10 +3,11 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-stamp
+MKDOCS := NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs
 # The CPU build of torch is pinned here (a plain `torch` pulls a multi-GB CUDA build); pyproject keeps torch>=2.3.
 TORCH_PIN ?= torch==2.13.0
 
-.PHONY: setup demo test lint format clean
+.PHONY: setup demo test docs lint format clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +23,14 @@ demo: setup
 
 test: setup
 	$(VENV)/bin/ruff check src tests
+	$(MKDOCS) build --strict --quiet
 	$(PY) -m pytest -m "not slow"
+
+# The documentation site (mkdocs-material + mkdocstrings) into site/; --strict: a broken link, a missing
+# snippet or a docstring griffe cannot parse fails the build (and so `make test`).
+docs: setup
+	$(MKDOCS) build --strict
+	@echo "docs: open site/index.html"
 
 lint: setup
 	$(VENV)/bin/ruff check src tests
@@ -33,4 +41,4 @@ format: setup
 	$(VENV)/bin/ruff check --fix src tests
 
 clean:
-	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) build dist site src/*.egg-info .pytest_cache .ruff_cache
