@@ -13,7 +13,9 @@ $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "$(TORCH_PIN)"
-	$(PY) -m pip install -q -e ".[all]"
+	# The torch pin as a constraint: rsl-rl-lib's torchvision would otherwise replace it (see pyproject).
+	echo "$(TORCH_PIN)" > $(VENV)/constraints.txt
+	$(PY) -m pip install -q -e ".[all,rsl-rl]" -c $(VENV)/constraints.txt
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -8,6 +8,7 @@ from morse.integrations.gymnasium import ShapedReward
 from morse.outer.optimize import OptimizeResult, optimize
 from morse.tasks import Episode, Task, TaskError, make_task, register
 from morse.trainer.api import TrainResult, train
+from morse.weights.exported import load_weights
 
 __version__ = "0.1.0"
 __all__ = [
@@ -18,6 +19,7 @@ __all__ = [
     "TaskError",
     "TrainResult",
     "__version__",
+    "load_weights",
     "make_task",
     "optimize",
     "register",

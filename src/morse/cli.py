@@ -17,6 +17,7 @@ from collections.abc import Sequence
 _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ("train", None, "morse.trainer.cli", "train a policy and learn its reward weights"),
     ("demo", None, "morse.trainer.demo", "MORSE on the default task, with a plot of the run"),
+    ("export", None, "morse.trainer.export", "a run's reward weights as a file for stage 2 (ShapedReward)"),
     (
         "experiment",
         "cartpole",

@@ -76,13 +76,14 @@ def weights_by_name(task: Task, weights: Mapping[str, float]) -> dict[str, float
 
 
 class ShapedReward(gym.Wrapper):
-    """Replaces the env's reward with the task's shaped reward under constant weights.
+    """Replaces the env's reward with the task's shaped reward ``sum_k w_k(s_t) R_k``.
 
     Args:
         env: One environment of the task, as ``task.make_env()`` builds it.
         task: The :class:`~morse.tasks.task.Task` whose terms and success test define the reward.
-        weights: Constant weights by name (``"task"`` and term names, see ``task.weight_names``); missing
-            names get 0. E.g. ``task.oracle`` or the final weights of a MORSE run.
+        weights: Weights by name (``"task"`` and term names, see ``task.weight_names``); missing names get
+            0. E.g. ``task.oracle``, or a run's weights from ``morse.load_weights(path)``: when those are
+            state-dependent, ``w(s_t)`` is evaluated at each step's observation, as the trainer does.
 
     The ``info`` of every step gains ``"morse_terms"`` (term name -> value at this step); the step that ends
     an episode also gains ``"morse_success"`` (bool). The env's own reward is kept as ``"morse_env_reward"``.
@@ -99,6 +100,9 @@ class ShapedReward(gym.Wrapper):
         self.task = task
         self.weights = weights_by_name(task, weights)
         self._term_weights = [(n, task.terms[n], self.weights[n]) for n in task.term_names]
+        # State-dependent weights (an exported run, morse.load_weights): w(s_t) at the step's observation,
+        # as the trainer shapes the reward; constant weights otherwise.
+        self._at = getattr(weights, "at", None) if getattr(weights, "state_dependent", False) else None
         self._box = isinstance(env.action_space, gym.spaces.Box)
         self._discrete = isinstance(env.action_space, gym.spaces.Discrete)
         self.episodes_done = 0
@@ -135,11 +139,12 @@ class ShapedReward(gym.Wrapper):
         where = f"step {len(self._trace_infos)} of episode {self.episodes_done} (ShapedReward)"
         terms: dict[str, float] = {}
         reward = 0.0
-        for name, spec, w in self._term_weights:
+        w_obs = None if self._at is None else np.asarray(self._at(self._obs), dtype=np.float64)  # [K]
+        for j, (name, spec, w) in enumerate(self._term_weights):
             v = evaluate_term(name, spec, self._obs, act, nxt_flat, info, where)
             terms[name] = v
             self._trace_terms[name].append(v)
-            reward += w * v
+            reward += (w if w_obs is None else float(w_obs[j + 1])) * v
         self._trace_obs.append(self._obs)
         self._trace_actions.append(act)
         self._trace_infos.append(info)
@@ -159,7 +164,7 @@ class ShapedReward(gym.Wrapper):
             )
             ok = judge_success(self.task, episode)
             self.episodes_done += 1
-            reward += self.weights["task"] * float(ok)
+            reward += (self.weights["task"] if w_obs is None else float(w_obs[0])) * float(ok)
             out_info["morse_success"] = ok
             self._reset_trace()
             self._obs = None  # the episode is over: the next step needs a reset

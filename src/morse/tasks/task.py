@@ -145,6 +145,29 @@ class Task:
             dict(self.defaults),
         )
 
+    @classmethod
+    def from_mo_gymnasium(
+        cls,
+        env_id: str,
+        success: Callable[[Episode], Any],
+        max_episode_steps: int | None = None,
+        names: Sequence[str] | None = None,
+        oracle: Mapping[str, float] | None = None,
+        *,
+        bonus: str = "split",
+        **make_kwargs: Any,
+    ) -> Task:
+        """A task whose terms are the vector reward's components of an MO-Gymnasium env (``morse-rl[mo]``).
+
+        See :func:`morse.tasks.mo_gymnasium.task_from_mo_gymnasium` (names, the shared
+        healthy/contact bonus of the MuJoCo envs, ``bonus="split"`` / ``"keep"``).
+        """
+        from morse.tasks.mo_gymnasium import task_from_mo_gymnasium  # lazy: mo-gymnasium is an extra
+
+        return task_from_mo_gymnasium(
+            env_id, success, max_episode_steps, names, oracle, bonus=bonus, **make_kwargs
+        )
+
 
 def evaluate_term(
     name: str, spec: TermSpec, obs: np.ndarray, action: Any, next_obs: np.ndarray, info: dict, where: str
