@@ -9,6 +9,12 @@ import torch
 from morse.benchmarks.landscapes import FAMILIES, GRID_POINTS, make_landscape
 
 
+@pytest.fixture(autouse=True)
+def _shared_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Landscape ranges are cached in this session's temporary folder, not the user's cache."""
+    monkeypatch.setenv("MORSE_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "morse-cache"))
+
+
 @pytest.mark.parametrize("family", FAMILIES)
 @pytest.mark.parametrize("dim", [1, 2, 5])
 def test_values_in_unit_interval_and_max_at_argmax(family: str, dim: int) -> None:
@@ -29,7 +35,8 @@ def test_grid_max_is_one_and_min_is_zero_in_2d(family: str) -> None:
     axis = torch.linspace(-1, 1, GRID_POINTS[2], dtype=torch.float64)
     with torch.no_grad():
         v = f(torch.cartesian_prod(axis, axis))
-    assert float(v.max()) == pytest.approx(1.0) and float(v.min()) == pytest.approx(0.0)
+    # The range comes from local search started at the grid's extremes: the grid reaches it within 1e-3.
+    assert float(v.max()) == pytest.approx(1.0, abs=1e-3) and float(v.min()) == pytest.approx(0.0, abs=1e-3)
 
 
 @pytest.mark.parametrize("family", FAMILIES)
@@ -40,6 +47,7 @@ def test_deterministic_per_seed(family: str) -> None:
         assert torch.equal(a(x), b(x))
         assert not torch.allclose(a(x), c(x))
     np.testing.assert_array_equal(a.argmax, b.argmax)
+    assert a.range == b.range
 
 
 @pytest.mark.parametrize("family", FAMILIES)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 import pytest
 
-from morse.benchmarks.synthetic import LANDSCAPES, ROWS
+from morse.benchmarks.synthetic import LANDSCAPES, ROWS, _out_dir, run_one
 from morse.cli import main
 
 METHODS = [
@@ -25,6 +26,12 @@ METHODS = [
     "optuna-tpe",
 ]
 FAMILIES = ["RandomSpiky", "SmoothPolynomial", "FixedNN"]
+
+
+@pytest.fixture(autouse=True)
+def _shared_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Landscape ranges are cached in this session's temporary folder, not the user's cache."""
+    monkeypatch.setenv("MORSE_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "morse-cache"))
 
 
 def _bench(out: Path, *extra: str) -> dict:
@@ -67,6 +74,28 @@ def test_results_do_not_depend_on_the_number_of_workers(tmp_path: Path) -> None:
     assert one["cells"] == two["cells"]
 
 
+def test_dim_flows_through_to_the_runs_and_the_files(tmp_path: Path) -> None:
+    res = _bench(tmp_path, "--dim", "3", "--workers", "1")
+    assert res["dim"] == 3 and "--dim 3" in res["command"]
+    assert res["figures"] == [] and not list(tmp_path.glob("*.png"))  # the figures are 2-D only
+    norm = res["normaliser"]
+    assert norm["version"] >= 1 and norm["max_unclipped"] <= 1 + 1e-9
+    for fam in FAMILIES:
+        r = norm["ranges"][fam]["0"]
+        assert r["hi"] >= r["set_hi"] > r["lo"]
+    assert "d = 3." in (tmp_path / "table.md").read_text()
+    assert run_one("morse/rnd", "FixedNN", 0, 0, budget=20, dim=3).path.shape == (20, 3)
+    assert run_one("optuna-tpe", "FixedNN", 0, 0, budget=20, dim=3).path.shape == (20, 3)
+
+
+def test_default_out_folder_names_the_dimension() -> None:
+    ns = argparse.Namespace(out=None, dim=9)
+    assert _out_dir(ns) == Path("results/synthetic_d9")
+    assert _out_dir(argparse.Namespace(out=None, dim=2)) == Path("results/synthetic")
+
+
 def test_bad_option_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "synthetic", "--runs", "0", "--out", str(tmp_path)]) == 2
     assert "--runs must be >= 1" in capsys.readouterr().err
+    assert main(["bench", "synthetic", "--dim", "0", "--out", str(tmp_path)]) == 2
+    assert "--dim must be >= 1" in capsys.readouterr().err

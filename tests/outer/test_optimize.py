@@ -13,6 +13,12 @@ from morse.outer.samplers import SAMPLERS
 
 
 @pytest.fixture(autouse=True)
+def _shared_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Landscape ranges are cached in this session's temporary folder, not the user's cache."""
+    monkeypatch.setenv("MORSE_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "morse-cache"))
+
+
+@pytest.fixture(autouse=True)
 def _one_torch_thread():
     """The RND predictor is a tiny MLP: more threads only contend (and would slow a parallel test run)."""
     prev = torch.get_num_threads()

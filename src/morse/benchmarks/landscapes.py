@@ -1,10 +1,10 @@
 """Synthetic performance landscapes on ``[-1, 1]^d`` (paper Sec. 5.1, App. A.2 "Task Definition").
 
 Three families, each a differentiable float64 torch function with values normalised to ``[0, 1]`` by the
-min and max of the raw function over a dense set of points: a regular grid of ``G^d`` points for
-``d <= 3`` (G = 201, 61, 31 for d = 1..3... see :data:`GRID_POINTS`) and ``2^16`` uniform points from a fixed
-seed for larger ``d``. Values outside the normalising set's range are clipped to ``[0, 1]``, so the
-function always stays in ``[0, 1]``; ``argmax`` is the best point of that set.
+raw function's minimum and maximum over the box, estimated once per function by many-start local search
+from a dense point set and cached (:mod:`morse.benchmarks.normalise`). The estimate holds in high ``d``
+(the best of ``2^16`` uniform points, used before, lies far below the maximum in 9-D), so no clipping is
+needed; the final clamp to ``[0, 1]`` only guards against rounding. ``argmax`` is where the maximum was found.
 
 The generating rules below were fixed before any method was tuned and must not be changed to flatter one:
 
@@ -29,17 +29,10 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from morse.benchmarks.normalise import GRID_POINTS, Range, cached_range
+
 FAMILIES = ("RandomSpiky", "SmoothPolynomial", "FixedNN")
-GRID_POINTS = {1: 2001, 2: 201, 3: 61}
-_N_UNIFORM = 2**16
-
-
-def _normalising_points(dim: int) -> torch.Tensor:
-    if dim in GRID_POINTS:
-        axis = torch.linspace(-1.0, 1.0, GRID_POINTS[dim], dtype=torch.float64)
-        return torch.cartesian_prod(*([axis] * dim)).reshape(-1, dim)
-    gen = torch.Generator().manual_seed(12345)
-    return torch.rand(_N_UNIFORM, dim, generator=gen, dtype=torch.float64) * 2 - 1
+__all__ = ["FAMILIES", "GRID_POINTS", "Landscape", "make_landscape"]
 
 
 class Landscape:
@@ -50,20 +43,36 @@ class Landscape:
         seed: Instance seed.
         dim: d.
         raw: The unnormalised function, float64 tensor ``[..., d] -> [...]``.
+        hints: Points near which the family knows its extremes lie, ``[H, d]`` (extra starts of the
+            range search; e.g. the centres of RandomSpiky's peaks, which uniform points miss in high d).
     """
 
-    def __init__(self, name: str, seed: int, dim: int, raw: Callable[[torch.Tensor], torch.Tensor]) -> None:
+    def __init__(
+        self,
+        name: str,
+        seed: int,
+        dim: int,
+        raw: Callable[[torch.Tensor], torch.Tensor],
+        hints: torch.Tensor | None = None,
+    ) -> None:
         self.name, self.seed, self.dim, self._raw = name, seed, dim, raw
-        pts = _normalising_points(dim)
-        with torch.no_grad():
-            vals = torch.cat([raw(chunk) for chunk in pts.split(65536)])
-        self._min, self._max = float(vals.min()), float(vals.max())
-        self.argmax = pts[int(vals.argmax())].numpy()
+        self.range: Range = cached_range(name, seed, dim, raw, hints)
+        self._min, self._max = self.range.lo, self.range.hi
+        self.argmax = np.asarray(self.range.argmax, dtype=np.float64)
+        self.argmin = np.asarray(self.range.argmin, dtype=np.float64)
+
+    def unclipped(self, x: torch.Tensor) -> torch.Tensor:
+        """``(raw(x) - min) / (max - min)`` unclamped; ``x`` ``[..., d]`` -> ``[...]``."""
+        x = torch.as_tensor(x, dtype=torch.float64)
+        return (self._raw(x) - self._min) / (self._max - self._min)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalised value at ``x`` (shape ``[..., d]``), in ``[0, 1]``, shape ``[...]``."""
-        x = torch.as_tensor(x, dtype=torch.float64)
-        return ((self._raw(x) - self._min) / (self._max - self._min)).clamp(0.0, 1.0)
+        """Normalised value at ``x`` (shape ``[..., d]``), in ``[0, 1]``, shape ``[...]``.
+
+        The clamp is a guard against rounding (and would hide a maximum the range search missed; the
+        benchmark records the largest :meth:`unclipped` value it evaluated to show it never does).
+        """
+        return self.unclipped(x).clamp(0.0, 1.0)
 
     def __repr__(self) -> str:
         return f"{self.name}(seed={self.seed}, dim={self.dim})"
@@ -138,7 +147,7 @@ def random_spiky(seed: int, dim: int = 2) -> Landscape:
     def raw(x: torch.Tensor) -> torch.Tensor:
         return 0.2 * bumps(x, base_m, base_s, base_a) + bumps(x, peak_m, peak_s, peak_h)
 
-    return Landscape("RandomSpiky", seed, dim, raw)
+    return Landscape("RandomSpiky", seed, dim, raw, hints=torch.cat([peak_m, base_m]))
 
 
 _BUILDERS = {"SmoothPolynomial": smooth_polynomial, "FixedNN": fixed_nn, "RandomSpiky": random_spiky}

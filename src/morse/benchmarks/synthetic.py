@@ -1,7 +1,9 @@
 """``morse bench synthetic``: the outer loop alone on synthetic landscapes (paper Sec. 5.1, Tables 1-2).
 
 3 landscape families x 10 functions (seeds 0..9) x 10 runs (seeds 0..9, i.e. different start points),
-budget 100 evaluations of ``f``. Three tables:
+budget 100 evaluations of ``f``, in ``d = 2`` dimensions (the paper's) or any ``--dim``; each function is
+normalised by its range estimated by many-start local search (:mod:`morse.benchmarks.normalise`), recorded
+in ``results.json`` with the largest unclamped value any run evaluated. Three tables:
 
 1. *Timing of exploration* (paper ``tab:preliminary-res``): No Exploration (``gradient``), Periodic
    Exploration (``periodic``), MORSE (``morse``, our default) and MORSE (paper) (``morse-paper``, Alg. 1
@@ -17,7 +19,8 @@ mean, std, bootstrap 95 % CI and n over all runs of all functions of a family, a
 three families. Jobs (method, family, function) run in a process pool; each job depends only on its
 seeds, so the numbers do not depend on ``--workers``.
 
-Outputs in ``--out``: ``results.json``, ``table.md``, ``landscapes.png`` and ``paths_<family>.png``.
+Outputs in ``--out`` (default ``results/synthetic`` for d = 2, else ``results/synthetic_d<D>``):
+``results.json``, ``table.md`` and, for d = 2, ``landscapes.png`` and ``paths_<family>.png``.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import torch
 
 from morse.benchmarks.baselines import BASELINES, run_baseline
 from morse.benchmarks.landscapes import FAMILIES, make_landscape
+from morse.benchmarks.normalise import NORMALISER_VERSION
 from morse.outer.optimize import optimize
 from morse.utils import provenance
 from morse.utils.io import atomic_write_json, atomic_write_text
@@ -94,25 +98,35 @@ def run_keys() -> list[str]:
     return list(dict.fromkeys(r.run for r in ROWS))
 
 
-def run_one(key: str, family: str, function_seed: int, run_seed: int, budget: int = BUDGET) -> Any:
-    """One run of ``key`` on instance ``function_seed`` of ``family``; returns the OptimizeResult."""
-    f = make_landscape(family, function_seed, DIM)
+def run_one(
+    key: str, family: str, function_seed: int, run_seed: int, budget: int = BUDGET, dim: int = DIM
+) -> Any:
+    """One run of ``key`` on instance ``function_seed`` of ``family`` in ``dim``-D: an OptimizeResult."""
+    f = make_landscape(family, function_seed, dim)
     if key in BASELINES:
-        return run_baseline(key, f, DIM, budget=budget, seed=run_seed)
+        return run_baseline(key, f, dim, budget=budget, seed=run_seed)
     method, sampler = key.split("/")
     return optimize(
-        f, DIM, budget=budget, method=method, sampler=sampler, explore_every=EXPLORE_EVERY, seed=run_seed
+        f, dim, budget=budget, method=method, sampler=sampler, explore_every=EXPLORE_EVERY, seed=run_seed
     )
 
 
-def _job(job: tuple[str, str, int, tuple[int, ...], bool, int]) -> dict[str, Any]:
-    """All runs of one (method, family, function); keeps the first run's path when ``keep`` is set."""
-    key, family, fseed, run_seeds, keep, budget = job
-    out: dict[str, Any] = {"final": [], "best": []}
+def _job(job: tuple[str, str, int, tuple[int, ...], bool, int, int]) -> dict[str, Any]:
+    """All runs of one (method, family, function); keeps the first run's path when ``keep`` is set.
+
+    ``unclipped`` is the largest normalised value before the guard clamp over every evaluated point: above
+    1 only if a run found a point above the estimated maximum.
+    """
+    key, family, fseed, run_seeds, keep, budget, dim = job
+    out: dict[str, Any] = {"final": [], "best": [], "unclipped": -np.inf}
+    f = make_landscape(family, fseed, dim)
     for i, rs in enumerate(run_seeds):
-        res = run_one(key, family, fseed, rs, budget)
+        res = run_one(key, family, fseed, rs, budget, dim)
         out["final"].append(res.f_final)
         out["best"].append(res.f_best)
+        with torch.no_grad():
+            top = float(f.unclipped(torch.as_tensor(res.path)).max())
+        out["unclipped"] = max(out["unclipped"], top)
         if keep and i == 0:
             out["path"] = {
                 "path": res.path.tolist(),
@@ -138,10 +152,17 @@ def run_jobs(
     run_seeds: Sequence[int],
     workers: int = 2,
     budget: int = BUDGET,
+    dim: int = DIM,
 ) -> dict[tuple[str, str, int], dict[str, Any]]:
-    """Run every (key, family, function) job; results keyed by it (path kept for the first function)."""
+    """Run every (key, family, function) job; results keyed by it (path kept for the first function).
+
+    The landscapes' ranges are estimated (or read from the cache) here first, so workers only read them.
+    """
+    for fam in families:
+        for s in function_seeds:
+            make_landscape(fam, int(s), dim)
     jobs = [
-        (k, fam, int(s), tuple(int(r) for r in run_seeds), s == function_seeds[0], budget)
+        (k, fam, int(s), tuple(int(r) for r in run_seeds), s == function_seeds[0], budget, dim)
         for k in keys
         for fam in families
         for s in function_seeds
@@ -203,12 +224,16 @@ def format_table(cells: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         "",
         f"Command: `{meta['command']}`  ",
         f"Commit: `{meta['commit']}`; wall time {meta['wall_s']:.0f} s; budget {meta['budget']} evaluations "
-        f"of f; d = {DIM}.  ",
+        f"of f; d = {meta['dim']}.  ",
         f"{meta['n_functions']} functions x {meta['n_runs']} runs per family: n = {n_per} per family, "
         f"n = {n_per * len(meta['families'])} for Average.",
         "",
         "Cells: mean score (std) [bootstrap 95 % CI]. Score = f at the answer: the final iterate (for "
         "`MORSE` and the Table 3 tools, the best point remembered).",
+        "",
+        f"Normalisation: each function's raw min and max estimated by many-start projected Adam from the "
+        f"best and worst of a dense point set (normaliser v{meta['normaliser']['version']}); largest "
+        f"unclamped value evaluated by any run: {meta['normaliser']['max_unclipped']:.6f}.",
         "",
     ]
 
@@ -273,11 +298,19 @@ def _command(args: argparse.Namespace) -> str:
     parts = ["morse", "bench", "synthetic"]
     if args.quick:
         parts.append("--quick")
-    parts += ["--out", str(args.out), "--workers", str(args.workers)]
+    if args.dim != DIM:
+        parts += ["--dim", str(args.dim)]
+    parts += ["--out", str(_out_dir(args)), "--workers", str(args.workers)]
     for opt in ("functions", "runs", "function_offset"):
         if getattr(args, opt) is not None:
             parts += [f"--{opt.replace('_', '-')}", str(getattr(args, opt))]
     return shlex.join(parts)
+
+
+def _out_dir(args: argparse.Namespace) -> Path:
+    if args.out is not None:
+        return Path(args.out)
+    return Path("results/synthetic" if args.dim == DIM else f"results/synthetic_d{args.dim}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -287,10 +320,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"{QUICK['functions']} functions x {QUICK['runs']} runs per family (< 60 s)",
     )
     parser.add_argument(
+        "--dim", type=int, default=DIM, help=f"d, the number of weights (default: {DIM}, the paper's)"
+    )
+    parser.add_argument(
         "--out",
         type=Path,
-        default=Path("results/synthetic"),
-        help="output folder (default: results/synthetic)",
+        default=None,
+        help="output folder (default: results/synthetic for d = 2, else results/synthetic_d<D>)",
     )
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -309,15 +345,28 @@ def run(args: argparse.Namespace) -> int:
             size[k] = getattr(args, k)
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if args.dim < 1:
+        raise ValueError(f"--dim must be >= 1, got {args.dim}")
+    dim = int(args.dim)
     offset = args.function_offset or 0
     function_seeds = list(range(offset, offset + size["functions"]))
     run_seeds = list(range(size["runs"]))
-    out = Path(args.out)
+    out = _out_dir(args)
 
     t0 = time.perf_counter()
-    results = run_jobs(run_keys(), FAMILIES, function_seeds, run_seeds, workers=args.workers)
+    results = run_jobs(run_keys(), FAMILIES, function_seeds, run_seeds, workers=args.workers, dim=dim)
     wall = time.perf_counter() - t0
     cells = build_cells(results, FAMILIES, function_seeds)
+    ranges = {fam: {str(s): make_landscape(fam, s, dim).range for s in function_seeds} for fam in FAMILIES}
+    normaliser = {
+        "version": NORMALISER_VERSION,
+        "method": "many-start projected Adam from a dense point set (morse.benchmarks.normalise)",
+        "max_unclipped": max(r["unclipped"] for r in results.values()),
+        "ranges": {
+            fam: {s: {"lo": r.lo, "hi": r.hi, "set_hi": r.set_hi} for s, r in by.items()}
+            for fam, by in ranges.items()
+        },
+    }
     meta = {
         "command": _command(args),
         **provenance.current(),
@@ -326,7 +375,8 @@ def run(args: argparse.Namespace) -> int:
         "wall_s": round(wall, 2),
         "n_functions": size["functions"],
         "n_runs": size["runs"],
-        "dim": DIM,
+        "dim": dim,
+        "normaliser": normaliser,
         "explore_every": EXPLORE_EVERY,
         "families": list(FAMILIES),
         "function_seeds": function_seeds,
@@ -334,7 +384,7 @@ def run(args: argparse.Namespace) -> int:
         "score": "f_final (f at the answer); best_* = f_best (best evaluated)",
         "tables": {str(k): v for k, v in TABLE_TITLES.items()},
     }
-    figures = [] if args.no_figures else make_figures(out, results, FAMILIES, function_seeds[0])
+    figures = [] if args.no_figures or dim != 2 else make_figures(out, results, FAMILIES, function_seeds[0])
     atomic_write_json(out / "results.json", {**meta, "figures": figures, "cells": cells})
     table = format_table(cells, meta)
     atomic_write_text(out / "table.md", table + "\n")

@@ -193,4 +193,3 @@ def cartpole_balance_task(bounds: tuple[float, float] = (0.0, 1.0)) -> Task:
             "ppo_config": {"batch_size": 256, "n_epochs": 10, "lr": 3e-4},
         },
     )
-

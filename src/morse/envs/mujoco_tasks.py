@@ -154,4 +154,3 @@ def mujoco_task(name: str, level: str = "easy", thresholds: Thresholds | None = 
             "ppo_config": {"n_epochs": hp["n_epochs"]},
         },
     )
-

@@ -18,6 +18,12 @@ from morse.outer.explorer import Decision, Explorer, ExplorerConfig
 from morse.outer.samplers import SAMPLERS, make_sampler
 
 METHODS = ("gradient", "periodic", "morse-paper", "morse")
+STEPS = ("clip", "adam")
+#: Ascent step per method: ``morse`` takes the per-coordinate ``adam`` step, the others the paper's ``clip``.
+#: Tuned on landscape seeds 100..109 at d = 9 (morse average 0.465 -> 0.677; adding 4 trust-region probes
+#: around the best point, ``n_local = 4``, did not help: 0.464 clip, 0.643 adam) and checked on the
+#: benchmark's seeds 0..9: d = 9 (2 runs each) 0.494 -> 0.670, d = 2 (3 runs each) 0.946 -> 0.964.
+DEFAULT_STEP = {"gradient": "clip", "periodic": "clip", "morse-paper": "clip", "morse": "adam"}
 _PRESET = {"gradient": "none", "periodic": "periodic", "morse-paper": "paper", "morse": "morse"}
 
 #: Defaults of our ``morse`` method for the RND sampler; one set for every landscape family: ``n_pick = 8``
@@ -61,6 +67,31 @@ class OptimizeResult:
     returns: list[int] = field(default_factory=list)
     returned_to_best: bool = False
     probes: list[int] = field(default_factory=list)
+
+
+class _Step:
+    """The ascent step: ``clip`` (the paper's: ``lr * g`` with ``|g|`` clipped to ``max_grad_norm``) or
+    ``adam`` (per-coordinate normalised: Adam's moment ratio, so each weight moves up to ~``lr`` per step
+    whatever d and the gradient's scale; the moments restart after every jump or return)."""
+
+    def __init__(self, kind: str, lr: float, max_grad_norm: float, dim: int) -> None:
+        self.kind, self.lr, self.max_grad_norm = kind, lr, max_grad_norm
+        self.m, self.v, self.t = np.zeros(dim), np.zeros(dim), 0
+
+    def reset(self) -> None:
+        self.m[:], self.v[:], self.t = 0.0, 0.0, 0
+
+    def __call__(self, g: np.ndarray) -> np.ndarray:
+        """The move ``[d]`` for gradient ``g`` ``[d]``."""
+        if self.kind == "clip":
+            norm = float(np.linalg.norm(g))
+            return self.lr * g * (min(1.0, self.max_grad_norm / norm) if norm > 0 else 0.0)
+        b1, b2 = 0.9, 0.999
+        self.t += 1
+        self.m = b1 * self.m + (1 - b1) * g
+        self.v = b2 * self.v + (1 - b2) * g**2
+        m_hat, v_hat = self.m / (1 - b1**self.t), self.v / (1 - b2**self.t)
+        return self.lr * m_hat / (np.sqrt(v_hat) + 1e-12)
 
 
 def _check_args(dim: int, bounds: tuple[float, float], budget: int, method: str, sampler: str) -> None:
@@ -125,6 +156,7 @@ def optimize(
     alpha: float = 0.01,
     max_grad_norm: float = 1.0,
     sampler_kwargs: dict[str, Any] | None = None,
+    step: str | None = None,
 ) -> OptimizeResult:
     """Maximise ``f`` over the box with MORSE's outer loop.
 
@@ -144,6 +176,8 @@ def optimize(
         max_grad_norm: Gradient-norm clip.
         sampler_kwargs: Passed to the sampler (for ``morse`` + ``rnd`` they update
             :data:`MORSE_RND_DEFAULTS`).
+        step: ``clip`` (the paper's) or ``adam`` (per-coordinate normalised; see :class:`_Step`); default
+            :data:`DEFAULT_STEP` of the method.
 
     Returns:
         An :class:`OptimizeResult`.
@@ -153,6 +187,10 @@ def optimize(
             message names the step and ``x``).
     """
     _check_args(dim, bounds, budget, method, sampler)
+    step = DEFAULT_STEP[method] if step is None else step
+    if step not in STEPS:
+        raise ValueError(f"unknown step {step!r}; valid choices: {', '.join(STEPS)}")
+    ascent = _Step(step, lr, max_grad_norm, dim)
     lo, hi = np.full(dim, float(bounds[0])), np.full(dim, float(bounds[1]))
     rng = np.random.default_rng(seed)
     kwargs = dict(MORSE_RND_DEFAULTS) if (method == "morse" and sampler == "rnd") else {}
@@ -189,10 +227,12 @@ def optimize(
             decision: Decision = explorer.check(fx, obj.left)
             if decision.action == "return":
                 x, cached = explorer.best.x.copy(), (explorer.best.f, explorer.best.payload)
+                ascent.reset()
                 returns.append(len(path) - 1)
                 since_reset = 0
                 continue
             if decision.action == "jump":
+                ascent.reset()
                 cand = decision.candidates
                 if smp.needs_evaluation or len(cand) > 1:
                     evals = []
@@ -208,8 +248,7 @@ def optimize(
                     resets.append(len(path))
                 since_reset = 0
                 continue
-        norm = float(np.linalg.norm(gx))
-        x = np.clip(x + lr * gx * (min(1.0, max_grad_norm / norm) if norm > 0 else 0.0), lo, hi)
+        x = np.clip(x + ascent(gx), lo, hi)
 
     x_last, f_last = path[-1], values[-1]
     x_fin, f_fin, returned = explorer.final(x_last, f_last)

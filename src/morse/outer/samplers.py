@@ -94,6 +94,10 @@ class RNDSampler(Sampler):
             the ones already picked by ``1 - exp(-d^2 / (2 bandwidth^2))`` (d in the box scaled to
             ``[-1, 1]``), as if the picked ones had been visited; without it the picks cluster in the
             single most novel region.
+        n_local: Of the ``n_pick`` candidates, this many are instead drawn around the best visited point
+            (a trust region: Gaussian with std ``local_radius`` per coordinate in the box scaled to
+            ``[-1, 1]``, clipped into the box); 0 = novelty only.
+        local_radius: That std.
         seed: Seeds the RND networks.
         rnd_kwargs: Passed to :class:`~morse.outer.rnd.RNDNovelty`.
     """
@@ -109,6 +113,8 @@ class RNDSampler(Sampler):
         bandwidth: float = 0.25,
         n_pick: int = 1,
         diverse: bool = False,
+        n_local: int = 0,
+        local_radius: float = 0.1,
         seed: int = 0,
         **rnd_kwargs: Any,
     ) -> None:
@@ -117,6 +123,9 @@ class RNDSampler(Sampler):
         self.n_candidates, self.tau, self.normalize = n_candidates, tau, normalize
         self.perf_weight, self.bandwidth, self.n_pick = perf_weight, bandwidth, n_pick
         self.diverse = diverse
+        if not 0 <= n_local <= n_pick:
+            raise ValueError(f"n_local must be in [0, n_pick={n_pick}], got {n_local}")
+        self.n_local, self.local_radius = n_local, local_radius
         self.needs_evaluation = n_pick > 1
 
     def scores(self, cand: np.ndarray, history_x: np.ndarray, history_f: np.ndarray) -> np.ndarray:
@@ -133,16 +142,33 @@ class RNDSampler(Sampler):
             s = s + self.perf_weight * near
         return s
 
+    def _local(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``n_local`` points around the best visited one, ``[n_local, d]``."""
+        best = history_x[int(np.argmax(history_f))]
+        half = (self.hi - self.lo) / 2
+        step = rng.normal(0.0, self.local_radius, size=(self.n_local, self.dim)) * half
+        return np.clip(best + step, self.lo, self.hi)
+
     def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if not (self.n_local and len(history_x)):
+            return self._novel(history_x, history_f, rng, self.n_pick)
+        local = self._local(history_x, history_f, rng)
+        n_novel = self.n_pick - self.n_local
+        return np.concatenate([self._novel(history_x, history_f, rng, n_novel), local]) if n_novel else local
+
+    def _novel(
+        self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator, n: int
+    ) -> np.ndarray:
+        """``n`` novel candidates (Alg. 1 lines 2-6, with ``diverse`` picks), ``[n, d]``."""
         cand = self.uniform(self.n_candidates, rng)
         if len(history_x):
             self.rnd.fit(history_x)
         scores = self.scores(cand, history_x, history_f)
-        if not self.diverse or self.n_pick == 1:
-            return cand[softmax_choice(scores, self.tau, rng, self.n_pick)]
+        if not self.diverse or n == 1:
+            return cand[softmax_choice(scores, self.tau, rng, n)]
         scaled = cand * (2.0 / (self.hi - self.lo))
         picked: list[int] = []
-        for _ in range(min(self.n_pick, len(cand))):
+        for _ in range(min(n, len(cand))):
             z = scores.copy()
             z[picked] = -np.inf
             i = int(softmax_choice(z, self.tau, rng, 1)[0])

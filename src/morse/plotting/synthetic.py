@@ -23,6 +23,7 @@ class Landscape(Protocol):
         """Values at ``x`` ``[..., 2]``, shape ``[...]``."""
         ...
 
+
 _GRID = 161
 
 
