@@ -222,7 +222,7 @@ def _resume_matches(tmp_path, cfg, task, stop):
     full = run_training(cfg, tmp_path / "full", task=task, progress=False)
     run_training(cfg, tmp_path / "cut", task=task, progress=False, stop_after_epochs=stop)
     saved = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["runner"]["episodes"]
-    assert saved is not None and any(tr.obs for tr in saved["traces"])  # episodes were in progress at the cut
+    assert saved is not None and any(tr.obs for tr in saved["env"]["traces"])  # episodes ran on at the cut
     resumed = run_training(cfg, tmp_path / "cut", task=task, resume=True, progress=False)
     timing = ("epoch_s", "outer_s")
     strip = lambda rows: [{k: v for k, v in r.items() if k not in timing} for r in rows]  # noqa: E731

@@ -26,8 +26,9 @@ class Learner(Protocol):
     actor: Actor
     critic: Critic
 
-    def transform_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
-        """Raw observations ``[N, obs_dim]`` to the policy's input (e.g. running normalisation)."""
+    def transform_obs(self, obs: torch.Tensor | np.ndarray, update: bool) -> torch.Tensor:
+        """Raw observations ``[N, obs_dim]`` to the policy's input on the learner's device (e.g. running
+        normalisation; ``update`` folds them into its statistics)."""
 
     def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Sample actions and log-probs for ``obs [N, obs_dim]``."""

@@ -78,15 +78,27 @@ class PPO(SurrogateObjectives):
     """The PPO learner (implements :class:`morse.inner.base.Learner`)."""
 
     def __init__(
-        self, obs_dim: int, action_space: gym.Space, k: int, config: PPOConfig, seed: int = 0
+        self,
+        obs_dim: int,
+        action_space: gym.Space,
+        k: int,
+        config: PPOConfig,
+        seed: int = 0,
+        device: torch.device | str = "cpu",
     ) -> None:
         self.cfg = config
         self.k = k
+        self.device = torch.device(device)
+        # Built and initialised on the CPU (the same parameters on every device), then moved.
         self.actor = Actor(obs_dim, action_space, config.hidden, config.log_std_init)
         self.critic = Critic(obs_dim, k, config.hidden)
         self._init_networks()
-        self.obs_norm = RunningNorm(obs_dim) if config.normalize_obs else None
-        self.ret_norm = RunningNorm(k, clip=float("inf")) if config.normalize_returns else None
+        self.actor.to(self.device)
+        self.critic.to(self.device)
+        self.obs_norm = RunningNorm(obs_dim, device=self.device) if config.normalize_obs else None
+        self.ret_norm = (
+            RunningNorm(k, clip=float("inf"), device=self.device) if config.normalize_returns else None
+        )
         self.gae_lambda = config.gae_lambda
         self.gen = torch.Generator().manual_seed(seed)
         self._make_optimizer()
@@ -103,18 +115,18 @@ class PPO(SurrogateObjectives):
         # fused: one kernel for all parameters (the same Adam, fewer Python-level ops per step).
         self.opt = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5, fused=True)
 
-    def transform_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
-        """Policy-space observations (normalised); ``update`` folds them into the running statistics."""
-        return obs if self.obs_norm is None else self.obs_norm(obs, update=update)
+    def transform_obs(self, obs: torch.Tensor | np.ndarray, update: bool) -> torch.Tensor:
+        """Policy-space observations ``[N, obs_dim]`` on the learner's device (normalised); ``update`` folds
+        them into the running statistics."""
+        if self.obs_norm is None:
+            return torch.as_tensor(obs, device=self.device)
+        return self.obs_norm(obs, update=update)
 
     def _ret_stats(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-head ``(mean, std)`` of the returns, ``[K]`` each (``(0, 1)`` without return normalisation)."""
         if self.ret_norm is None:
-            return torch.zeros(self.k), torch.ones(self.k)
-        rn = self.ret_norm
-        return torch.as_tensor(rn.mean, dtype=torch.float32), torch.as_tensor(
-            np.sqrt(rn.var + rn.eps), dtype=torch.float32
-        )
+            return torch.zeros(self.k, device=self.device), torch.ones(self.k, device=self.device)
+        return self.ret_norm.mean.float(), self.ret_norm.std().float()
 
     def values(self, obs: torch.Tensor) -> torch.Tensor:
         """Per-component values in reward units, ``[..., K]`` (the critic's output de-normalised)."""
@@ -131,7 +143,7 @@ class PPO(SurrogateObjectives):
             batch.rewards, batch.values, batch.dones, batch.last_values, self.cfg.gamma, self.cfg.gae_lambda
         )
         if self.ret_norm is not None:
-            self.ret_norm.update(batch.returns.reshape(-1, self.k).double().numpy())
+            self.ret_norm.update(batch.returns.reshape(-1, self.k).double())
         return batch
 
     def update(self, batch: RolloutBatch, w: torch.Tensor) -> dict[str, float]:
@@ -152,7 +164,8 @@ class PPO(SurrogateObjectives):
         # Per-minibatch statistics stay tensors until the end (one conversion, not five per minibatch).
         stats: list[torch.Tensor] = []
         for _ in range(cfg.n_epochs):
-            perm = torch.randperm(n, generator=self.gen)
+            # Drawn on the CPU, so that every device sees the same minibatches.
+            perm = torch.randperm(n, generator=self.gen).to(self.device)
             for start in range(0, n, cfg.batch_size):
                 idx = perm[start : start + cfg.batch_size]
                 logp, entropy = self.actor.log_prob_entropy(obs[idx], actions[idx])

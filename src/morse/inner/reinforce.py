@@ -48,20 +48,29 @@ class ReinforceConfig:
 class Reinforce(SurrogateObjectives):
     """The REINFORCE learner (implements :class:`morse.inner.base.Learner`)."""
 
-    def __init__(self, obs_dim: int, action_space: gym.Space, k: int, config: ReinforceConfig) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        action_space: gym.Space,
+        k: int,
+        config: ReinforceConfig,
+        device: torch.device | str = "cpu",
+    ) -> None:
         self.cfg = config
         self.obs_dim, self.action_space, self.k = obs_dim, action_space, k
-        self.actor = Actor(obs_dim, action_space, config.hidden)
-        self.critic = Critic(obs_dim, k, config.hidden)
+        self.device = torch.device(device)
+        # Built on the CPU (the same initial parameters on every device), then moved.
+        self.actor = Actor(obs_dim, action_space, config.hidden).to(self.device)
+        self.critic = Critic(obs_dim, k, config.hidden).to(self.device)
         self._make_optimizers()
 
     def _make_optimizers(self) -> None:
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.cfg.lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr)
 
-    def transform_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
-        """REINFORCE acts on raw observations."""
-        return obs
+    def transform_obs(self, obs: torch.Tensor | np.ndarray, update: bool) -> torch.Tensor:
+        """REINFORCE acts on raw observations (as a tensor on the learner's device)."""
+        return torch.as_tensor(obs, device=self.device)
 
     @torch.no_grad()
     def prepare(self, batch: RolloutBatch) -> RolloutBatch:

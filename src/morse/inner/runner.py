@@ -1,15 +1,20 @@
-"""Steps the task's environments, computes every heuristic term, judges success, fills a RolloutBatch; and
+"""Steps the task's :class:`~morse.tasks.vec_env.VecEnv` into a RolloutBatch, on the env's device; and
 evaluates a policy as users measure it.
+
+The runner only talks to a VecEnv: the task's own (``Task.make_vec_env``) or, for a Gymnasium task,
+:class:`~morse.inner.gym_vec_env.GymVecEnv`, which evaluates the terms and judges success. Observations,
+actions and the ``[T, N, K]`` reward components stay on the device for the whole rollout; what the logs
+and ``P`` need (which episodes ended, their success, length and term sums) crosses to the host once, at
+the rollout's end.
 
 Episodes persist across rollouts by default (as in SB3, CleanRL and rsl-rl): a rollout goes on from where
 the last one stopped, episodes still running at its end are bootstrapped by the critic and finish in a later
 rollout. The first rollout starts from resets seeded from ``(seed, epoch 0, env index)``. A checkpoint saves
-the envs' mid-episode states (:mod:`morse.inner.env_state`: MuJoCo's integration state and RNGs, or the
-pickled env) with the traces of the episodes in progress, so ``--resume`` continues them bit for bit; an env
-that cannot be saved has its episodes restarted on resume (:meth:`TaskRunner.load_state_dict` says so).
-With ``persistent=False`` every rollout restarts every env from ``(seed, epoch, env index)`` and cuts the
-episodes still running (not judged); then a rollout must be at least as long as an episode
-(:meth:`TaskRunner.check_rollout`).
+the env's mid-episode state (:meth:`VecEnv.state_dict`; for Gymnasium envs :mod:`morse.inner.env_state`),
+so ``--resume`` continues the episodes bit for bit; an env that cannot be saved has its episodes restarted
+on resume (:meth:`TaskRunner.load_state_dict` says so). With ``persistent=False`` every rollout restarts
+every env from ``(seed, epoch, env index)`` and cuts the episodes still running (not judged); then a
+rollout must be at least as long as an episode (:meth:`TaskRunner.check_rollout`).
 
 Training-time success (``P``) counts episodes in the order they *started* (:class:`StartOrder`), so short
 episodes are not over-counted. :meth:`TaskRunner.evaluate` scores the deterministic policy on exactly ``n``
@@ -18,24 +23,24 @@ fresh episodes, one per env slot per round (SB3's ``evaluate_policy`` convention
 
 from __future__ import annotations
 
-import copy
 import warnings
 from collections.abc import Callable
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 
-from morse.inner.episodes import EnvSlots, EpisodeTrace, Key, StartOrder, StepOut
-from morse.inner.stepper import GymVectorEnvs, LocalEnvs, make_envs
-from morse.inner.storage import EpisodeRecord, RolloutBatch
+from morse.inner.env_factory import build_vec_env, check_step
+from morse.inner.episodes import Key, StartOrder
+from morse.inner.storage import EpisodeRecord, RolloutBatch, RolloutBuffer
 from morse.tasks.task import Task, TaskError
+from morse.tasks.vec_env import VecEnv, VecStep
 
 Policy = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 #: ``obs [N, obs_dim] -> actions`` (or ``(actions, logp)``: the first is taken).
 Act = Callable[[torch.Tensor], torch.Tensor | tuple[torch.Tensor, torch.Tensor]]
-ObsTransform = Callable[[np.ndarray, bool], np.ndarray]
+#: ``(raw obs [N, obs_dim], update statistics) -> policy-space obs [N, obs_dim]``.
+ObsTransform = Callable[[torch.Tensor, bool], torch.Tensor]
 
 #: Evaluation resets are seeded from ``(seed, _EVAL_STREAM, round, slot)``, training from (seed, epoch, i).
 _EVAL_STREAM = 0x4556414C
@@ -50,71 +55,20 @@ def _eval_seed(seed: int, round_: int, slot: int) -> int:
     return int(np.random.SeedSequence([seed, _EVAL_STREAM, round_, slot]).generate_state(1)[0])
 
 
-def check_spaces(task: Task, env: gym.Env | LocalEnvs | GymVectorEnvs) -> None:
-    """Refuse spaces the learners cannot handle, naming the task and the space."""
-    obs_space, act_space = env.observation_space, env.action_space
-    if not isinstance(obs_space, gym.spaces.Box):
-        raise TaskError(
-            f"task {task.name!r}: observation space {obs_space} is not a Box; "
-            f"wrap the env (e.g. gymnasium.wrappers.FlattenObservation)"
-        )
-    if not isinstance(act_space, (gym.spaces.Discrete, gym.spaces.Box)):
-        raise TaskError(f"task {task.name!r}: action space {act_space} is neither Discrete nor Box")
-    if isinstance(act_space, gym.spaces.Box) and len(act_space.shape) != 1:
-        raise TaskError(f"task {task.name!r}: Box action space must be 1-D, got shape {act_space.shape}")
-
-
-class _Rollout:
-    """The buffers of one rollout, ``T`` steps of ``N`` envs with ``K`` reward components."""
-
-    def __init__(self, n_steps: int, n: int, obs_dim: int, k: int) -> None:
-        self.obs = np.zeros((n_steps, n, obs_dim), dtype=np.float32)
-        self.rewards = np.zeros((n_steps, n, k), dtype=np.float32)
-        self.dones = np.zeros((n_steps, n), dtype=np.float32)
-        self.actions: list[torch.Tensor] = []
-        self.logp: list[torch.Tensor] = []
-        self.truncated: list[tuple[int, int, np.ndarray]] = []  # (t, env, final raw obs)
-
-    def add(self, t: int, obs: np.ndarray, actions: torch.Tensor, logp: torch.Tensor, out: StepOut) -> None:
-        self.obs[t] = obs
-        self.actions.append(actions)
-        self.logp.append(logp)
-        self.rewards[t, :, 0] = out.success
-        self.rewards[t, :, 1:] = out.terms
-        self.dones[t] = out.done
-        self.truncated += [(t, i, o) for i, o in out.truncated.items()]
-
-    def batch(self, last_obs: np.ndarray, transform: ObsTransform) -> RolloutBatch:
-        """The rollout as a batch; ``transform`` (frozen) maps the truncated episodes' final observations to
-        policy space as ``last_obs`` already is."""
-        idx = torch.tensor([(t, i) for t, i, _ in self.truncated], dtype=torch.long).reshape(-1, 2)
-        final = np.zeros((len(self.truncated), self.obs.shape[-1]), dtype=np.float32)
-        if self.truncated:
-            final = transform(np.stack([o for _, _, o in self.truncated]), False)
-        return RolloutBatch(
-            obs=torch.as_tensor(self.obs),
-            actions=torch.stack(self.actions),
-            logp=torch.stack(self.logp),
-            rewards=torch.as_tensor(self.rewards),
-            dones=torch.as_tensor(self.dones),
-            last_obs=torch.as_tensor(last_obs),
-            truncated_index=idx,
-            truncated_obs=torch.as_tensor(final, dtype=torch.float32),
-        )
-
-
 class TaskRunner:
-    """``N`` environments of one task, stepped together.
+    """``N`` environments of one task, stepped together on ``device``.
 
     Args:
         task: The task.
         n_envs: Parallel environments.
         seed: Base seed of the environments' resets.
         persistent: Carry episodes across rollouts (the default; see the module docstring).
-        env_workers: 0 steps every env in this process; 1 steps the second half in a worker process
-            (:mod:`morse.inner.stepper`; same results, less wall time when a core is free).
-        env_backend: ``"local"``, ``"gym-sync"`` or ``"gym-async"`` (:func:`morse.inner.stepper.make_envs`).
+        env_workers: Gymnasium tasks: 0 steps every env in this process; 1 steps the second half in a worker
+            process (:mod:`morse.inner.stepper`; same results, less wall time when a core is free).
+        env_backend: Gymnasium tasks: ``"local"``, ``"gym-sync"`` or ``"gym-async"``
+            (:func:`morse.inner.stepper.make_envs`).
         n_steps: The rollout length the runner will be asked for; checked by :meth:`check_rollout`.
+        device: Where observations, actions and rewards live (the VecEnv's device).
 
     Raises:
         ValueError: ``n_steps`` cannot hold an episode with ``persistent=False``.
@@ -129,37 +83,39 @@ class TaskRunner:
         env_workers: int = 0,
         env_backend: str = "local",
         n_steps: int | None = None,
+        device: torch.device | str = "cpu",
     ) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         self.task, self.n_envs, self.seed, self.persistent = task, n_envs, seed, persistent
+        self.device = torch.device(device)
         self._stepping = (env_workers, env_backend)
-        self.envs = make_envs(task.make_env, n_envs, task.name, env_workers, env_backend)
+        self.env = build_vec_env(task, n_envs, seed, self.device, env_workers, env_backend)
         try:
-            check_spaces(task, self.envs)
-            self.obs_dim = int(np.prod(self.envs.observation_space.shape))
-            self.action_space = self.envs.action_space
+            self.obs_dim, self.action_space = int(self.env.obs_dim), self.env.action_space
             self.max_episode_steps, self._limit_source = self._episode_limit()
             if n_steps is not None:
                 self.check_rollout(n_steps)
         except (TaskError, ValueError):
-            self.envs.close()
+            self.env.close()
             raise
-        self.discrete = isinstance(self.action_space, gym.spaces.Discrete)
         self.names = task.term_names
-        self.slots = EnvSlots(self.envs, task, self.obs_dim)
+        self.obs = torch.zeros(n_envs, self.obs_dim, device=self.device)
+        self.start = [0] * n_envs  # step at which each env's episode in progress started
+        self.t = 0  # steps taken by every training env
+        self.episodes_done = 0
         self.order = StartOrder()
         self._released: list[tuple[int, EpisodeRecord]] = []
-        self._live = False  # the slots hold episodes in progress (persistent mode, after a rollout)
+        self._live = False  # the envs hold episodes in progress (persistent mode, after a rollout)
         self._last_finish = 0  # step of the last finished episode
         self._warned = False
-        self._eval: EnvSlots | None = None
+        self._eval: VecEnv | None = None
 
     # ----------------------------------------------------------------------------------------- checks
     def _episode_limit(self) -> tuple[int | None, str]:
         """The longest an episode can last: the env's time limit, else ``Task.defaults['episode_steps']``."""
-        if self.envs.max_episode_steps is not None:
-            return int(self.envs.max_episode_steps), "the env's time limit"
+        if self.env.max_episode_steps is not None:
+            return int(self.env.max_episode_steps), "the env's time limit"
         if "episode_steps" in self.task.defaults:
             return int(self.task.defaults["episode_steps"]), "Task.defaults['episode_steps']"
         return None, "unknown"
@@ -181,7 +137,7 @@ class TaskRunner:
 
     def _check_progress(self, n_steps: int) -> None:
         """Warn (once) when no episode has finished for an episode limit's worth of steps."""
-        idle = self.slots.t - self._last_finish
+        idle = self.t - self._last_finish
         limit = self.max_episode_steps or _UNKNOWN_LIMIT
         if idle >= limit and not self._warned:
             self._warned = True
@@ -198,26 +154,48 @@ class TaskRunner:
     @property
     def steps(self) -> int:
         """Steps every training env has taken (the start step of the next rollout)."""
-        return self.slots.t
+        return self.t
 
-    @property
-    def episodes_done(self) -> int:
-        return self.slots.episodes_done
+    def frontier(self) -> Key:
+        """``(start, env)`` of the oldest episode in progress (after a rollout every env has one)."""
+        return min((s, i) for i, s in enumerate(self.start))
 
     def _start_rollout(self, epoch: int) -> None:
         """Fresh resets seeded from ``(seed, epoch, i)`` unless the episodes in progress carry on."""
         if self.persistent and self._live:
             return
-        for i in range(self.n_envs):
-            self.slots.reset(i, _env_seed(self.seed, epoch, i), f"the reset of epoch {epoch}")
+        self.obs = self.env.reset([_env_seed(self.seed, epoch, i) for i in range(self.n_envs)])
+        self.start = [self.t] * self.n_envs
         self._live = self.persistent
 
-    def _finish(self, out: StepOut) -> list[EpisodeRecord]:
-        """The step's finished episodes: queued for start-order release, returned in finish order."""
-        self.order.add(out.finished)
-        if out.finished:
-            self._last_finish = self.slots.t
-        return [r for _, r in out.finished]
+    def _step(self, actions: torch.Tensor, check: bool) -> VecStep:
+        step = self.env.step(actions)
+        if check:  # the first step of each rollout: a VecEnv's shapes do not change from step to step
+            check_step(self.task, step, self.n_envs, self.obs_dim, len(self.names))
+        self.obs = step.obs
+        self.t += 1
+        return step
+
+    def _finish(self, buf: RolloutBuffer, t0: int) -> list[tuple[Key, EpisodeRecord]]:
+        """The rollout's finished episodes as ``((start step, env), record)``, in finish order; advances each
+        env's start step past them."""
+        at, success, length, sums = buf.finished()
+        out = []
+        for (t, i), ok, n, s in zip(at, success, length, sums, strict=True):
+            record = EpisodeRecord(bool(ok), int(n), dict(zip(self.names, s, strict=True)))
+            out.append(((self.start[i], i), record))
+            self.start[i] = t0 + t + 1
+        if at:
+            self._last_finish = t0 + at[-1][0] + 1
+        self.episodes_done += len(out)
+        return out
+
+    @staticmethod
+    def _transform(obs_transform: ObsTransform | None) -> ObsTransform:
+        # A copy always: an identity transform would hand back the env's tensor, which it may reuse.
+        if obs_transform is None:
+            return lambda o, _u: o.clone()
+        return lambda o, u: torch.as_tensor(obs_transform(o, u)).clone()
 
     @torch.no_grad()
     def collect(
@@ -236,27 +214,27 @@ class TaskRunner:
             The batch and the records of the episodes that finished, in finish order (for logs; ``P``
             reads :meth:`take_released`).
         """
-        # A copy always: an identity transform would hand back the slots' array, which the step overwrites.
-        transform = (
-            (lambda o, _u: o.copy())
-            if obs_transform is None
-            else (lambda o, u: np.array(obs_transform(o, u)))
-        )
+        transform = self._transform(obs_transform)
         self._start_rollout(epoch)
-        buf = _Rollout(n_steps, self.n_envs, self.obs_dim, len(self.names) + 1)
-        records: list[EpisodeRecord] = []
+        t0 = self.t
+        buf = RolloutBuffer()
         for t in range(n_steps):
-            obs = transform(self.slots.obs, True)
-            actions, logp = policy(torch.as_tensor(obs))
-            out = self.slots.step(actions.numpy(), f"step {t} of epoch {epoch}", reopen=True)
-            buf.add(t, obs, actions, logp, out)
-            records += self._finish(out)
-        frontier = self.slots.frontier()
+            obs = transform(self.obs, True)
+            actions, logp = policy(obs)
+            buf.add(obs, actions, logp, self._step(actions, check=t == 0))
+        batch = buf.batch(transform(self.obs, False), transform)
+        if not bool(torch.isfinite(batch.rewards).all()):
+            raise TaskError(
+                f"task {self.task.name!r}: non-finite term values in the rollout of epoch {epoch}"
+            )
+        finished = self._finish(buf, t0)
+        self.order.add(finished)
+        frontier = self.frontier()
         self._released += [(k[0], r) for k, r in self.order.release(frontier)]
         if not self.persistent:
             self.order.cut(frontier)  # the episodes still running are cut: so are the ones begun after them
         self._check_progress(n_steps)
-        return buf.batch(transform(self.slots.obs, False), transform), records
+        return batch, [r for _, r in finished]
 
     def take_released(self) -> list[tuple[int, EpisodeRecord]]:
         """``(start step, record)`` of the episodes released since the last call, in start order: every
@@ -265,14 +243,16 @@ class TaskRunner:
         return out
 
     # ----------------------------------------------------------------------------------------- evaluation
-    def _eval_slots(self, n: int) -> EnvSlots:
-        """``n`` env slots of evaluation's own (built once): training's episodes are never touched."""
-        if self._eval is None or self._eval.n != n:
+    def _eval_env(self, n: int) -> VecEnv:
+        """``n`` envs of evaluation's own (built once): training's episodes are never touched."""
+        if self._eval is None or self._eval.num_envs != n:
             if self._eval is not None:
-                self._eval.envs.close()
+                self._eval.close()
             workers, backend = self._stepping
-            envs = make_envs(self.task.make_env, n, self.task.name, workers if n >= 2 else 0, backend)
-            self._eval = EnvSlots(envs, self.task, self.obs_dim)
+            seed = int(np.random.SeedSequence([self.seed, _EVAL_STREAM, n]).generate_state(1)[0])
+            self._eval = build_vec_env(
+                self.task, n, seed, self.device, workers if n >= 2 else 0, backend, "evaluation "
+            )
         return self._eval
 
     @torch.no_grad()
@@ -282,10 +262,10 @@ class TaskRunner:
         """Exactly ``n_episodes`` fresh episodes of ``act``, as ``(round, slot, record)`` in that order.
 
         ``S = min(n_envs, n_episodes)`` slots; in round ``r`` slot ``i`` runs one episode from a reset
-        seeded from ``(seed, r, i)`` (a stream disjoint from training's) while ``r * S + i < n_episodes``,
-        then idles until every slot's episode of the round has finished; rounds go on until ``n_episodes``.
-        Which episodes count is fixed before any is run, so their lengths bias nothing. ``obs_transform``
-        is applied frozen (statistics not updated).
+        seeded from ``(seed, r, i)`` (a stream disjoint from training's) while ``r * S + i < n_episodes``;
+        a slot whose episode of the round has ended (or that has none) idles: it is stepped with the others,
+        nothing it does counts. Rounds go on until ``n_episodes``. Which episodes count is fixed before any
+        is run, so their lengths bias nothing. ``obs_transform`` is applied frozen (statistics not updated).
 
         Args:
             act: ``obs [S, obs_dim] -> actions``, e.g. :meth:`morse.inner.policy.Actor.mode`.
@@ -295,27 +275,55 @@ class TaskRunner:
         """
         if n_episodes < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
-        slots = self._eval_slots(min(self.n_envs, n_episodes))
-        limit = self.max_episode_steps or _UNKNOWN_LIMIT
+        env = self._eval_env(min(self.n_envs, n_episodes))
         done: list[tuple[int, int, EpisodeRecord]] = []
-        for rnd in range(-(-n_episodes // slots.n)):
-            for i in range(min(slots.n, n_episodes - rnd * slots.n)):
-                slots.reset(i, _eval_seed(seed, rnd, i), f"the reset of evaluation round {rnd}")
-            for t in range(limit + 1):
-                running = [i for i, tr in enumerate(slots.traces) if tr is not None]
-                if not running:
-                    break
-                if t == limit:
-                    raise TaskError(
-                        f"task {self.task.name!r}: evaluation round {rnd}: the episodes of slots {running} "
-                        f"ran {limit} steps ({self._limit_source}) without ending"
-                    )
-                obs = slots.obs if obs_transform is None else obs_transform(slots.obs, False)
-                a = act(torch.as_tensor(obs))
-                a = a[0] if isinstance(a, tuple) else a
-                out = slots.step(a.numpy(), f"evaluation round {rnd}, step {t}", reopen=False)
-                done += [(rnd, i, r) for (_, i), r in out.finished]
+        for rnd in range(-(-n_episodes // env.num_envs)):
+            slots = list(range(min(env.num_envs, n_episodes - rnd * env.num_envs)))
+            obs = env.reset([_eval_seed(seed, rnd, i) for i in slots], slots)
+            done += self._evaluation_round(env, act, obs, slots, rnd, obs_transform)
         return sorted(done, key=lambda x: (x[0], x[1]))
+
+    def _evaluation_round(
+        self,
+        env: VecEnv,
+        act: Act,
+        obs: torch.Tensor,
+        slots: list[int],
+        rnd: int,
+        transform: ObsTransform | None,
+    ) -> list[tuple[int, int, EpisodeRecord]]:
+        """Step ``env`` until the episode of every slot in ``slots`` has ended; their records."""
+        limit = self.max_episode_steps or _UNKNOWN_LIMIT
+        out: list[tuple[int, int, EpisodeRecord]] = []
+        running = list(slots)
+        for t in range(limit + 1):
+            if not running:
+                break
+            if t == limit:
+                raise TaskError(
+                    f"task {self.task.name!r}: evaluation round {rnd}: the episodes of slots {running} "
+                    f"ran {limit} steps ({self._limit_source}) without ending"
+                )
+            a = act(obs if transform is None else transform(obs, False))
+            step = env.step(a[0] if isinstance(a, tuple) else a)
+            check_step(self.task, step, env.num_envs, self.obs_dim, len(self.names))
+            ended = step.done.tolist()
+            if any(ended[i] for i in running):
+                ok, length, sums = step.success.tolist(), step.length.tolist(), step.term_sums.tolist()
+                out += [
+                    (
+                        rnd,
+                        i,
+                        EpisodeRecord(
+                            bool(ok[i]), int(length[i]), dict(zip(self.names, sums[i], strict=True))
+                        ),
+                    )
+                    for i in running
+                    if ended[i]
+                ]
+            running = [i for i in running if not ended[i]]
+            obs = step.obs
+        return out
 
     def evaluate(
         self, act: Act, n_episodes: int, seed: int, obs_transform: ObsTransform | None = None
@@ -326,52 +334,48 @@ class TaskRunner:
 
     # ----------------------------------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
-        """The runner's part of a checkpoint (taken between rollouts; reads the envs, changes nothing)."""
+        """The runner's part of a checkpoint (taken between rollouts; reads the env, changes nothing)."""
         state: dict[str, Any] = {
-            "steps": self.slots.t,
-            "episodes_done": self.slots.episodes_done,
+            "steps": self.t,
+            "episodes_done": self.episodes_done,
             "pending": sorted(self.order.pending.items()),
             "released": list(self._released),
             "last_finish": self._last_finish,
             "warned": self._warned,
+            "start": list(self.start),
+            "live": self._live,
             "episodes": None,
         }
         if self._live:
-            state["episodes"] = {
-                "obs": self.slots.obs.copy(),
-                "traces": copy.deepcopy(self.slots.traces),
-                "envs": [self.envs.get_state(i) for i in range(self.n_envs)],
-            }
+            env_state = self.env.state_dict()
+            if env_state is not None:
+                state["episodes"] = {"obs": self.obs.cpu().clone(), "env": env_state}
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> bool:
         """Restore :meth:`state_dict`.
 
         Returns:
-            False when episodes were in progress but some env's state could not be saved: they are
+            False when episodes were in progress but the env's state could not be saved: they are
             restarted (fresh seeded resets at the next rollout; the caller should record it); else True.
         """
-        self.slots.t, self.slots.episodes_done = int(state["steps"]), int(state["episodes_done"])
+        self.t, self.episodes_done = int(state["steps"]), int(state["episodes_done"])
         self.order.pending = {tuple(k): r for k, r in state["pending"]}
         self._released = list(state["released"])
         self._last_finish, self._warned = int(state["last_finish"]), bool(state["warned"])
-        eps = state["episodes"]
+        self.start = list(state["start"])
         self._live = False
-        if eps is None:
+        if not state["live"]:
             return True
-        traces: list[EpisodeTrace | None] = copy.deepcopy(eps["traces"])
-        if any(s is None for s in eps["envs"]):
-            frontier: Key | None = min(((tr.start, i) for i, tr in enumerate(traces) if tr), default=None)
-            self.order.cut(frontier)
+        if state["episodes"] is None:
+            self.order.cut(self.frontier())
             return False
-        for i, s in enumerate(eps["envs"]):
-            self.envs.set_state(i, s)
-        self.slots.obs[:] = eps["obs"]
-        self.slots.traces = traces
+        self.env.load_state_dict(state["episodes"]["env"])
+        self.obs = state["episodes"]["obs"].to(self.device)
         self._live = True
         return True
 
     def close(self) -> None:
-        self.envs.close()
+        self.env.close()
         if self._eval is not None:
-            self._eval.envs.close()
+            self._eval.close()

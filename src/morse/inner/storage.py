@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 import torch
@@ -54,11 +55,81 @@ class RolloutBatch:
     def k(self) -> int:
         return self.rewards.shape[-1]
 
+    def to(self, device: torch.device | str) -> RolloutBatch:
+        """A copy with every tensor on ``device``."""
+        moved = {f.name: getattr(self, f.name) for f in fields(self)}
+        return RolloutBatch(**{k: v if v is None else v.to(device) for k, v in moved.items()})
+
     @property
     def weight_obs(self) -> torch.Tensor:
         """``obs`` followed by ``last_obs``, ``[T + 1, N, obs_dim]``: where the shaped advantage needs
         ``w(s)`` (:func:`morse.inner.base.shaped_gae`)."""
         return torch.cat([self.obs, self.last_obs.unsqueeze(0)], 0)
+
+
+class RolloutBuffer:
+    """One rollout being collected, ``T`` steps of ``N`` envs with ``K`` reward components, on one device;
+    :meth:`batch` turns it into a :class:`RolloutBatch`.
+
+    Each step's tensors are kept as they come (the VecEnv hands over new tensors at every step) and stacked
+    once at the end: a step costs no device work. Besides the batch it keeps what the runner needs once the
+    rollout is over: which episodes ended (with their success, length and term sums, for the logs and ``P``)
+    and the final observations of the time-limit truncations (for bootstrapping).
+    """
+
+    def __init__(self) -> None:
+        self.obs: list[torch.Tensor] = []
+        self.actions: list[torch.Tensor] = []
+        self.logp: list[torch.Tensor] = []
+        self.steps: list[Any] = []
+
+    def add(self, obs: torch.Tensor, actions: torch.Tensor, logp: torch.Tensor, step: Any) -> None:
+        """One step: the policy-space ``obs [N, D]``, its ``actions`` and ``logp [N]``, and the env's
+        :class:`~morse.tasks.vec_env.VecStep`."""
+        self.obs.append(obs)
+        self.actions.append(actions)
+        self.logp.append(logp)
+        self.steps.append(step)
+
+    def _stack(self, name: str) -> torch.Tensor:
+        return torch.stack([getattr(s, name) for s in self.steps])
+
+    def finished(self) -> tuple[list[tuple[int, int]], list[bool], list[int], list[list[float]]]:
+        """The episodes that ended, in finish order (step, then env): ``(t, env)``, success, length and
+        per-term sums of each (one transfer from the device)."""
+        idx = (self._stack("terminated") | self._stack("truncated")).nonzero()
+        t, i = idx[:, 0], idx[:, 1]
+        return (
+            [tuple(x) for x in idx.tolist()],
+            self._stack("success")[t, i].tolist(),
+            self._stack("length")[t, i].tolist(),
+            self._stack("term_sums")[t, i].tolist(),
+        )
+
+    def batch(
+        self, last_obs: torch.Tensor, transform: Callable[[torch.Tensor, bool], torch.Tensor]
+    ) -> RolloutBatch:
+        """The rollout as a batch; ``transform`` (frozen) maps the truncated episodes' final observations to
+        policy space as ``last_obs`` already is."""
+        terminated, truncated = self._stack("terminated"), self._stack("truncated")
+        done = terminated | truncated
+        terms = self._stack("terms").to(torch.float32)
+        # R_task: 1 on the last step of a successful episode.
+        task = (self._stack("success") & done).to(terms.dtype).unsqueeze(-1)
+        idx = (truncated & ~terminated).nonzero()
+        final = self._stack("final_obs")[idx[:, 0], idx[:, 1]]
+        if idx.shape[0]:
+            final = transform(final, False)
+        return RolloutBatch(
+            obs=torch.stack(self.obs),
+            actions=torch.stack(self.actions),
+            logp=torch.stack(self.logp),
+            rewards=torch.cat([task, terms], -1),
+            dones=done.to(torch.float32),
+            last_obs=last_obs,
+            truncated_index=idx,
+            truncated_obs=final.to(torch.float32),
+        )
 
 
 @dataclass

@@ -1,6 +1,18 @@
-"""What the user declares: tasks (env + heuristic terms + success criterion) and the task registry."""
+"""What the user declares: tasks (env + heuristic terms + success criterion), the VecEnv contract a task's
+own batched env implements, and the task registry."""
 
 from morse.tasks.registry import make_task, register, registered
 from morse.tasks.task import Episode, Task, TaskError
+from morse.tasks.vec_env import EpisodeSums, VecEnv, VecStep
 
-__all__ = ["Episode", "Task", "TaskError", "make_task", "register", "registered"]
+__all__ = [
+    "Episode",
+    "EpisodeSums",
+    "Task",
+    "TaskError",
+    "VecEnv",
+    "VecStep",
+    "make_task",
+    "register",
+    "registered",
+]

@@ -6,12 +6,16 @@ The reward vector is ``R = (R_task, R_h1, ..., R_hn)``; weights are named ``"tas
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from morse.tasks.vec_env import VecEnv
 
 TermFn = Callable[[np.ndarray, Any, np.ndarray, dict], float]
 TermSpec = TermFn | str
@@ -52,36 +56,97 @@ class Episode:
 
 @dataclass
 class Task:
-    """A multi-objective task.
+    """A multi-objective task, declared in one of two ways:
+
+    * ``make_env`` (one Gymnasium env), ``terms`` as functions or info keys and ``success`` as a function:
+      the library steps ``N`` envs and computes both (:class:`morse.inner.gym_vec_env.GymVecEnv`);
+    * ``make_vec_env`` (a :class:`morse.tasks.vec_env.VecEnv` of ``N`` envs on a device) that computes the
+      terms and success itself, batched; ``terms`` then only names its columns and ``success`` stays None.
 
     Args:
         name: Identifier used in run directories and logs.
         make_env: Builds one Gymnasium environment (called once per parallel env).
-        terms: Heuristic term name -> ``fn(obs, action, next_obs, info) -> float`` or a key of ``info``.
-        success: ``fn(episode) -> bool``, judged on the whole episode.
+        terms: Heuristic term name -> ``fn(obs, action, next_obs, info) -> float`` or a key of ``info``;
+            with ``make_vec_env``, the names of the VecEnv's term columns, in order.
+        success: ``fn(episode) -> bool``, judged on the whole episode (``make_env`` tasks only).
         bounds: ``(lo, hi)`` box of every weight; ``(-1, 1)`` is the paper's "hard" setting.
         oracle: Optional hand-tuned weights (term name -> weight, optionally ``"task"``) for the Oracle
             baseline; missing names get 0.
         description: One line for the CLI and the README.
         defaults: Per-task training defaults (e.g. ``{"grad_every": 5, "explore_every": 25}``).
+        make_vec_env: ``(num_envs, seed, device) -> VecEnv``, instead of ``make_env``.
     """
 
     name: str
-    make_env: Callable[[], Any]
-    terms: Mapping[str, TermSpec]
-    success: Callable[[Episode], Any]
+    make_env: Callable[[], Any] | None = None
+    terms: Mapping[str, TermSpec] | Sequence[str] = ()
+    success: Callable[[Episode], Any] | None = None
     bounds: tuple[float, float] = (0.0, 1.0)
     oracle: Mapping[str, float] | None = None
     description: str = ""
     defaults: dict[str, Any] = field(default_factory=dict)
+    make_vec_env: Callable[[int, int, str], VecEnv] | None = None
 
     def __post_init__(self) -> None:
+        if (self.make_env is None) == (self.make_vec_env is None):
+            got = "both" if self.make_env is not None else "neither"
+            raise TaskError(
+                f"task {self.name!r}: declare exactly one of make_env (a Gymnasium env) and make_vec_env "
+                f"(a VecEnv of N envs), got {got}"
+            )
+        if self.make_vec_env is not None:
+            self._check_vec_env()
+        else:
+            self._check_gym_env()
+        lo, hi = self.bounds
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise TaskError(f"task {self.name!r}: bounds must satisfy lo < hi, got {self.bounds}")
+        if self.oracle is not None:
+            unknown = sorted(set(self.oracle) - set(self.weight_names))
+            if unknown:
+                raise TaskError(
+                    f"task {self.name!r}: oracle names {unknown} are not terms; "
+                    f"valid names: {self.weight_names}"
+                )
+
+    def _check_vec_env(self) -> None:
+        """``make_vec_env`` callable, ``terms`` a sequence of distinct names, no ``success`` function."""
+        if not callable(self.make_vec_env):
+            raise TaskError(
+                f"task {self.name!r}: make_vec_env must be callable, got {type(self.make_vec_env).__name__}"
+            )
+        if isinstance(self.terms, (str, Mapping)) or not all(isinstance(n, str) for n in self.terms):
+            raise TaskError(
+                f"task {self.name!r}: with make_vec_env, terms names the VecEnv's term columns: a sequence "
+                f"of strings, got {self.terms!r}"
+            )
+        self.terms = tuple(self.terms)
+        if not self.terms:
+            raise TaskError(f"task {self.name!r}: needs at least one heuristic term")
+        if len(set(self.terms)) != len(self.terms) or "task" in self.terms:
+            raise TaskError(
+                f"task {self.name!r}: term names must be distinct and not 'task' (reserved for the success "
+                f"component), got {list(self.terms)}"
+            )
+        if self.success is not None:
+            raise TaskError(
+                f"task {self.name!r}: with make_vec_env the VecEnv judges success (VecStep.success); "
+                f"leave success unset"
+            )
+
+    def _check_gym_env(self) -> None:
+        """``make_env`` and ``success`` callable, ``terms`` a mapping of functions or info keys."""
         if not callable(self.make_env):
             raise TaskError(
                 f"task {self.name!r}: make_env must be callable, got {type(self.make_env).__name__}"
             )
         if not self.terms:
             raise TaskError(f"task {self.name!r}: needs at least one heuristic term")
+        if not isinstance(self.terms, Mapping):
+            raise TaskError(
+                f"task {self.name!r}: terms must map each name to a function or an info key, "
+                f"got {type(self.terms).__name__}"
+            )
         for tname, spec in self.terms.items():
             if tname == "task":
                 raise TaskError(
@@ -94,16 +159,6 @@ class Task:
                 )
         if not callable(self.success):
             raise TaskError(f"task {self.name!r}: success must be callable")
-        lo, hi = self.bounds
-        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-            raise TaskError(f"task {self.name!r}: bounds must satisfy lo < hi, got {self.bounds}")
-        if self.oracle is not None:
-            unknown = sorted(set(self.oracle) - set(self.weight_names))
-            if unknown:
-                raise TaskError(
-                    f"task {self.name!r}: oracle names {unknown} are not terms; "
-                    f"valid names: {self.weight_names}"
-                )
 
     @property
     def term_names(self) -> list[str]:
@@ -134,15 +189,8 @@ class Task:
 
     def with_bounds(self, bounds: Sequence[float]) -> Task:
         """A copy with another weight box (e.g. a difficulty level)."""
-        return Task(
-            self.name,
-            self.make_env,
-            self.terms,
-            self.success,
-            (float(bounds[0]), float(bounds[1])),
-            self.oracle,
-            self.description,
-            dict(self.defaults),
+        return dataclasses.replace(
+            self, bounds=(float(bounds[0]), float(bounds[1])), defaults=dict(self.defaults)
         )
 
     @classmethod

@@ -6,6 +6,8 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+import torch
+
 from morse.inner.stepper import check_stepping
 from morse.outer.hypergrad import CURVATURES
 
@@ -143,6 +145,11 @@ class TrainConfig:
         env_backend: ``"local"`` (ours: every env in this process, MuJoCo v5 locomotion stepped as one
             batch), ``"gym-sync"`` or ``"gym-async"`` (Gymnasium's ``SyncVectorEnv`` / ``AsyncVectorEnv``,
             one process per env). Identical results; only wall time differs.
+        device: Torch device of the rollout buffers, the networks, the running normalisation and the
+            hypergradient (``"cpu"``, ``"cuda"``, ``"cuda:1"``); a task with ``make_vec_env`` steps its envs
+            there too, a Gymnasium task hands its observations over once per step. On ``"cpu"`` a run
+            gives the numbers it gave before devices existed; another device gives equal numbers up to
+            rounding.
     """
 
     task: str = "cartpole-mo"
@@ -181,6 +188,7 @@ class TrainConfig:
     persistent_episodes: bool = True
     env_workers: int = 0
     env_backend: str = "local"
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         method_spec(self.method)
@@ -215,6 +223,14 @@ class TrainConfig:
         if self.hyper_signal_z != 0 and self.hyper_signal_z <= 1:
             raise ValueError(f"hyper_signal_z must be 0 (no gate) or > 1, got {self.hyper_signal_z}")
         check_stepping(self.env_workers, self.env_backend)
+        try:
+            kind = torch.device(self.device).type
+        except (RuntimeError, TypeError) as exc:
+            raise ValueError(
+                f"device must be a torch device such as 'cpu' or 'cuda', got {self.device!r}"
+            ) from exc
+        if kind not in ("cpu", "cuda"):
+            raise ValueError(f"device must be 'cpu' or 'cuda[:index]', got {self.device!r}")
         if self.freeze_at_success is not None and not 0.0 < float(self.freeze_at_success) <= 1.0:
             raise ValueError(f"freeze_at_success must be in (0, 1] or None, got {self.freeze_at_success}")
         if not 0.0 <= float(self.jump_floor_below) <= 1.0:

@@ -31,13 +31,16 @@ def make_learner(
     task: Task,
     overrides: dict[str, Any],
     seed: int = 0,
+    device: str = "cpu",
 ) -> Any:
-    """A learner implementing :class:`morse.inner.base.Learner`."""
+    """A learner implementing :class:`morse.inner.base.Learner`, its networks on ``device``."""
     defaults = dict(task.defaults.get(f"{algo}_config", {}))
     if algo == "reinforce":
-        return Reinforce(obs_dim, action_space, k, _config(ReinforceConfig, defaults, overrides, algo))
+        cfg = _config(ReinforceConfig, defaults, overrides, algo)
+        return Reinforce(obs_dim, action_space, k, cfg, device=device)
     if algo == "ppo":
         from morse.inner.ppo import PPO, PPOConfig
 
-        return PPO(obs_dim, action_space, k, _config(PPOConfig, defaults, overrides, algo), seed=seed)
+        cfg = _config(PPOConfig, defaults, overrides, algo)
+        return PPO(obs_dim, action_space, k, cfg, seed=seed, device=device)
     raise ValueError(f"unknown algo {algo!r}; valid choices: reinforce, ppo")

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from morse.inner.env_factory import resolve_device
 from morse.inner.runner import TaskRunner
 from morse.outer.explorer import Explorer, ExplorerConfig
 from morse.outer.samplers import make_sampler
@@ -70,7 +71,8 @@ class Trainer:
         self.cfg = config
         self.spec: MethodSpec = method_spec(config.method)
         self.task = task if task is not None else make_task(config.task, **config.task_kwargs)
-        torch.manual_seed(config.seed)
+        self.device = resolve_device(config.device)
+        torch.manual_seed(config.seed)  # seeds every CUDA device too
         self.rng = np.random.default_rng(config.seed)
         self.runner = TaskRunner(
             self.task,
@@ -80,6 +82,7 @@ class Trainer:
             config.env_workers,
             config.env_backend,
             n_steps=config.n_steps,
+            device=self.device,
         )
         self.names = self.task.weight_names
         lo, hi = self.task.bounds
@@ -89,7 +92,7 @@ class Trainer:
             self.task.bounds,
             self.runner.obs_dim,
             config.state_dependent and not self.spec.oracle and self.spec.gradient,
-        )
+        ).to(self.device)
         self.weight_opt = self._weight_optimizer()
         self.learner = make_learner(
             config.algo,
@@ -99,6 +102,7 @@ class Trainer:
             self.task,
             config.learner,
             seed=config.seed,
+            device=self.device,
         )
         self._gate: float | None = None  # the signal gate of the last outer step's first update (logged)
         self.explorer: Explorer | None = None
@@ -197,10 +201,8 @@ class Trainer:
 
         With ``wait_needs_success`` (the MuJoCo tasks' default) only weights that have shown some success
         are waited for: at ``P = 0`` the check goes ahead. That suits tasks where a policy under good weights
-        succeeds within one check window: on Hopper-hard (1M steps, seeds 0-2) none of the 23 checks the
-        gate postponed at ``P = 0`` saw success above 0.03 in the next window, while 6 of the 7 postponed at
-        ``P > 0`` reached 0.85 or more (the Oracle succeeds after 4-5 of its 10-epoch window). On CartPole
-        with REINFORCE success comes late, and waiting at ``P = 0`` often paid off (e.g. 0 -> 0.45).
+        succeeds within one check window (MuJoCo), not those where success comes late and waiting at
+        ``P = 0`` pays off (REINFORCE on CartPole).
         """
         if (
             self.spec.explorer != "morse"
@@ -367,6 +369,7 @@ class Trainer:
             "log": self.log.__dict__.copy(),
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state(self.device) if self.device.type == "cuda" else None,
             "runner": self.runner.state_dict(),
             "init_weights": self.init_weights.tolist(),
         }
@@ -386,6 +389,8 @@ class Trainer:
         self.log = EpochLog(**s["log"])
         self.rng.bit_generator.state = s["rng"]
         torch.set_rng_state(s["torch_rng"])
+        if s.get("cuda_rng") is not None and self.device.type == "cuda":
+            torch.cuda.set_rng_state(s["cuda_rng"], self.device)
         if not self.runner.load_state_dict(s["runner"]):
             self._restarted = True
             warnings.warn(

@@ -78,8 +78,8 @@ class RewardWeights(nn.Module):
         self.coef.clamp_(self.lo, self.hi)
 
     def constant(self) -> np.ndarray:
-        """``c`` as a float64 array ``[K]``."""
-        return self.coef.detach().double().numpy().copy()
+        """``c`` as a float64 array ``[K]`` (on the host, wherever the weights live)."""
+        return self.coef.detach().double().cpu().numpy().copy()
 
     def param_groups(self, lr_coef: float, lr_net: float) -> list[dict]:
         """Optimiser groups with the paper's learning rates (App. A.2: c 0.0025, delta_psi 0.0005)."""
