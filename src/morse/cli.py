@@ -27,6 +27,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ("experiment", "mujoco", "morse.benchmarks.mujoco", "MuJoCo comparison and ablations (paper Sec. 5.2)"),
     (
         "experiment",
+        "isaac",
+        "morse.benchmarks.mujoco:isaac",
+        "the same comparison on the Isaac-half tasks, vectorised (paper Sec. 5.2: quadcopter)",
+    ),
+    (
+        "experiment",
         "sweep",
         "morse.benchmarks.sweep",
         "Optuna TPE over constant weights, one PPO run per trial",

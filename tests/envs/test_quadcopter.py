@@ -104,7 +104,7 @@ def test_success_needs_the_time_limit_and_the_criteria():
         out = env.step(_act(4, HOVER))
         total += out.terms
     assert out.success.all() and out.truncated.all()
-    torch.testing.assert_close(out.term_sums, total)
+    torch.testing.assert_close(out.term_sums, total.double(), atol=1e-6, rtol=0)
     strict = QuadcopterEnvs(4, seed=0, params=QuadcopterParams(episode_steps=20), criteria=Criteria(0.01))
     for _ in range(20):
         out = strict.step(_act(4, HOVER))
@@ -140,3 +140,27 @@ def test_saturated_random_actions_keep_the_state_finite_and_the_rates_capped():
         env.step(torch.randint(0, 2, (64, 4), generator=gen).float() * 2 - 1)
         assert float(env.state.omega.norm(dim=1).max()) <= P.max_angular_speed * (1 + 1e-5)
     assert torch.isfinite(env.state.quat).all()
+
+
+def test_seeded_resets_give_each_env_the_goal_of_its_seed_whatever_the_order():
+    a, b = QuadcopterEnvs(4, seed=0), QuadcopterEnvs(4, seed=9)
+    a.reset([11, 12], env_ids=[3, 1])
+    b.reset([12, 11], env_ids=[1, 3])
+    torch.testing.assert_close(a.goal[[1, 3]], b.goal[[1, 3]])
+    assert not torch.equal(a.goal[1], a.goal[3])
+    full = QuadcopterEnvs(4, seed=0).reset([1, 2, 3, 4])
+    assert full.shape == (4, 12)
+    with pytest.raises(ValueError, match="2 seeds for 4 envs"):
+        a.reset([1, 2])
+
+
+def test_the_task_trains_through_the_vectorised_path_and_evaluates_n_episodes():
+    import morse
+
+    task = morse.make_task("quadcopter", level="hard")
+    assert task.name == "quadcopter-hard" and task.bounds == (-1.0, 1.0)
+    assert task.weight_names == ["task", "distance_to_goal", "lin_vel", "ang_vel"]
+    assert max(task.oracle.values()) == 1.0  # Isaac Lab's scales over the largest, ratios kept
+    res = morse.train(task, method="morse", total_steps=4 * 50 * 24, seed=0, eval_episodes=30, progress=False)
+    assert res.env_steps == 4 * 50 * 24 and 0.0 <= res.success_rate <= 1.0
+    assert all(-1.0 <= v <= 1.0 for v in res.weights.values())

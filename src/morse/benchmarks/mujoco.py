@@ -40,10 +40,14 @@ LABELS = {
     "MORSE (no wait)": "morse-no-wait",  # ours minus the inner-convergence gate (not in the paper)
 }
 ENVS = ("halfcheetah", "hopper", "walker2d")
+#: The paper's Isaac Sim tasks as shipped here (vectorised, ``Task.make_vec_env``).
+ISAAC_ENVS = ("quadcopter",)
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", nargs="+", default=["hopper"], choices=ENVS)
+def add_arguments(
+    p: argparse.ArgumentParser, envs: tuple[str, ...] = ENVS, out: str = "results/mujoco"
+) -> None:
+    p.add_argument("--env", nargs="+", default=[envs[0] if len(envs) == 1 else "hopper"], choices=envs)
     p.add_argument("--level", nargs="+", default=["hard"], choices=["easy", "hard"])
     p.add_argument("--methods", nargs="+", default=["Oracle", "Gradient", "MORSE"], choices=list(LABELS))
     p.add_argument("--seeds", type=int, default=3, help="run seeds 0 .. SEEDS-1")
@@ -58,8 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--steps", type=int, default=1_000_000, help="env steps per run, identical for every method"
     )
-    p.add_argument("--out", default="results/mujoco")
-    p.add_argument("--runs-dir", default="runs/experiments/mujoco")
+    p.add_argument("--out", default=out)
+    p.add_argument("--runs-dir", default=f"runs/experiments/{Path(out).name}")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument(
         "--set",
@@ -91,8 +95,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
+def add_isaac_arguments(p: argparse.ArgumentParser) -> None:
+    """``morse experiment isaac``: the same comparison on the Isaac-half tasks (vectorised)."""
+    add_arguments(p, ISAAC_ENVS, "results/isaac_headline")
+
+
+def run_isaac(args: argparse.Namespace) -> int:
     if args.calibrate:
+        from morse.benchmarks.quadcopter_calibration import calibrate
+
+        return calibrate(args)
+    return run(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.calibrate and args.env[0] not in ISAAC_ENVS:
         from morse.benchmarks.calibration import calibrate
 
         return calibrate(args)

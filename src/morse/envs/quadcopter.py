@@ -23,9 +23,16 @@ applies the thrust and moments as external wrenches on the body.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
+import gymnasium as gym
+import numpy as np
 import torch
+
+from morse.tasks.task import Task, TaskError
+from morse.tasks.vec_env import EpisodeSums, VecEnv, VecStep
 
 TERM_NAMES = ("distance_to_goal", "lin_vel", "ang_vel")
 #: Isaac Lab's reward scales of the three terms (the Oracle's weights before any rescaling to the bounds).
@@ -199,45 +206,19 @@ class Criteria:
     ang_vel: float = float("inf")
 
 
-@dataclass
-class QuadStep:
-    """What one control step of N envs produced.
-
-    Attributes:
-        obs: Observations after the step, ``[N, 12]``; where an episode ended, the first observation of the
-            next one (the env resets itself).
-        terms: Heuristic terms of the step, ``[N, 3]``.
-        terminated: The body left the height band, ``[N]`` bool.
-        truncated: The episode reached ``episode_steps`` without terminating, ``[N]`` bool.
-        success: The episode ended at this step and met the criteria, ``[N]`` bool.
-        final_obs: The last observation of the episodes that ended (``obs`` elsewhere), ``[N, 12]``.
-        length: Length of the episodes that ended (0 elsewhere), ``[N]`` long.
-        term_sums: Per-term sums of the episodes that ended (0 elsewhere), ``[N, 3]``.
-    """
-
-    obs: torch.Tensor
-    terms: torch.Tensor
-    terminated: torch.Tensor
-    truncated: torch.Tensor
-    success: torch.Tensor
-    final_obs: torch.Tensor
-    length: torch.Tensor
-    term_sums: torch.Tensor
-
-
-class QuadcopterEnvs:
-    """N quadcopters stepped together on one device, resetting each episode as it ends.
+class QuadcopterEnvs(VecEnv):
+    """N quadcopters stepped together on one device, resetting each episode as it ends (a
+    :class:`~morse.tasks.vec_env.VecEnv`).
 
     Args:
         num_envs: N.
-        seed: Seeds the goals (a torch generator on ``device``).
+        seed: Seeds the goals of the automatic resets (a torch generator on ``device``).
         device: Where the state and every output live.
         params: Constants.
         criteria: The success test.
     """
 
     obs_dim = 12
-    act_dim = 4
     term_names = TERM_NAMES
 
     def __init__(
@@ -253,49 +234,50 @@ class QuadcopterEnvs:
         self.num_envs, self.device = num_envs, torch.device(device)
         self.p = params or QuadcopterParams()
         self.criteria = criteria or Criteria()
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.max_episode_steps = self.p.episode_steps
         self.gen = torch.Generator(device=self.device).manual_seed(int(seed))
         z = torch.zeros(num_envs, 3, device=self.device)
         self.state = BodyState(z.clone(), torch.zeros(num_envs, 4, device=self.device), z.clone(), z.clone())
         self.goal = z.clone()
-        self.t = torch.zeros(num_envs, dtype=torch.long, device=self.device)
-        self.sums = torch.zeros(num_envs, 3, device=self.device)
-        self.reset_envs(torch.ones(num_envs, dtype=torch.bool, device=self.device))
+        self.episode = EpisodeSums(num_envs, len(TERM_NAMES), self.device)
+        self._restart(torch.ones(num_envs, dtype=torch.bool, device=self.device), self._draw(num_envs))
 
-    @property
-    def max_episode_steps(self) -> int:
-        return self.p.episode_steps
+    def _draw(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
+        """``n`` goals ``[n, 3]`` uniform in the goal box."""
+        p = self.p
+        u = torch.rand(n, 3, generator=gen or self.gen, device=self.device)
+        lo = torch.tensor([-p.goal_xy, -p.goal_xy, p.goal_z[0]], device=self.device)
+        hi = torch.tensor([p.goal_xy, p.goal_xy, p.goal_z[1]], device=self.device)
+        return lo + u * (hi - lo)
 
-    def reset(self, seed: int | None = None) -> torch.Tensor:
-        """Reset every env (``seed``: reseed the goal generator first); observations ``[N, 12]``."""
-        if seed is not None:
-            self.gen.manual_seed(int(seed))
-        self.reset_envs(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
-        return observe(self.state, self.goal)
-
-    def reset_envs(self, mask: torch.Tensor) -> None:
-        """Reset the envs where ``mask`` ``[N]`` is True: at rest at the start, level, a new goal."""
-        n = int(mask.sum())
-        if n == 0:
-            return
-        s, p = self.state, self.p
-        s.pos[mask] = torch.tensor(p.start, device=self.device)
+    def _restart(self, mask: torch.Tensor, goals: torch.Tensor) -> None:
+        """Envs where ``mask`` ``[N]`` is True: at rest at the start, level, with ``goals`` ``[n, 3]``."""
+        s = self.state
+        s.pos[mask] = torch.tensor(self.p.start, device=self.device)
         s.quat[mask] = torch.tensor([1.0, 0.0, 0.0, 0.0], device=self.device)
         s.vel[mask] = 0.0
         s.omega[mask] = 0.0
-        u = torch.rand(n, 3, generator=self.gen, device=self.device)
-        lo = torch.tensor([-p.goal_xy, -p.goal_xy, p.goal_z[0]], device=self.device)
-        hi = torch.tensor([p.goal_xy, p.goal_xy, p.goal_z[1]], device=self.device)
-        self.goal[mask] = lo + u * (hi - lo)
-        self.t[mask] = 0
-        self.sums[mask] = 0.0
+        self.goal[mask] = goals
+        self.episode.restart(torch.nonzero(mask)[:, 0])
+
+    def reset(self, seeds: Sequence[int], env_ids: Sequence[int] | None = None) -> torch.Tensor:
+        """Fresh episodes in ``env_ids`` (default all), the ``j``-th one's goal drawn from ``seeds[j]``."""
+        ids = list(range(self.num_envs)) if env_ids is None else [int(i) for i in env_ids]
+        if len(seeds) != len(ids):
+            raise ValueError(f"quadcopter: {len(seeds)} seeds for {len(ids)} envs")
+        goals = [self._draw(1, torch.Generator(device=self.device).manual_seed(int(sd))) for sd in seeds]
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[ids] = True
+        order = torch.argsort(torch.tensor(ids))  # mask assignment fills envs in index order
+        self._restart(mask, torch.cat(goals)[order.to(self.device)])
+        return observe(self.state, self.goal)
 
     @torch.no_grad()
-    def step(self, actions: torch.Tensor) -> QuadStep:
+    def step(self, actions: torch.Tensor) -> VecStep:
         """One control step of every env (``actions`` ``[N, 4]``, clipped to ``[-1, 1]``)."""
-        if actions.shape != (self.num_envs, self.act_dim):
-            raise ValueError(
-                f"quadcopter: actions must be [{self.num_envs}, {self.act_dim}], got {list(actions.shape)}"
-            )
+        if tuple(actions.shape) != (self.num_envs, 4):
+            raise ValueError(f"quadcopter: actions must be [{self.num_envs}, 4], got {list(actions.shape)}")
         thrust, moment = wrench(actions.to(self.device, torch.float32), self.p)
         for _ in range(self.p.decimation):
             self.state = physics_step(self.state, thrust, moment, self.p)
@@ -303,37 +285,85 @@ class QuadcopterEnvs:
             bad = torch.nonzero(~torch.isfinite(self.state.pos).all(1))[:8, 0].tolist()
             raise FloatingPointError(f"quadcopter: non-finite state in envs {bad}")
         r = terms(self.state, self.goal, self.p)
-        self.t += 1
-        self.sums += r
         z = self.state.pos[:, 2]
         terminated = (z < self.p.z_min) | (z > self.p.z_max)
-        truncated = (self.t >= self.p.episode_steps) & ~terminated
+        truncated = (self.episode.length + 1 >= self.p.episode_steps) & ~terminated
         done = terminated | truncated
+        length, term_sums = self.episode.add(r, done)
         final_obs = observe(self.state, self.goal)
-        success = truncated & self._meets_criteria()
-        length = torch.where(done, self.t, torch.zeros_like(self.t))
-        term_sums = torch.where(done.unsqueeze(1), self.sums, torch.zeros_like(self.sums))
-        self.reset_envs(done)
+        success = truncated & self._meets_criteria(term_sums)
+        self._restart(done, self._draw(int(done.sum())))
         obs = torch.where(done.unsqueeze(1), observe(self.state, self.goal), final_obs)
-        return QuadStep(obs, r, terminated, truncated, success, final_obs, length, term_sums)
+        return VecStep(obs, final_obs, r, terminated, truncated, success, length, term_sums)
 
-    def _meets_criteria(self) -> torch.Tensor:
+    def _meets_criteria(self, term_sums: torch.Tensor) -> torch.Tensor:
         c = self.criteria
         dist = (self.goal - self.state.pos).norm(dim=1)
-        # sums hold -sum |v|^2 dt and -sum |w|^2 dt (terms 1, 2).
-        return (dist < c.final_distance) & (-self.sums[:, 1] < c.lin_vel) & (-self.sums[:, 2] < c.ang_vel)
+        # term_sums hold -sum |v|^2 dt and -sum |w|^2 dt (terms 1, 2).
+        return (dist < c.final_distance) & (-term_sums[:, 1] < c.lin_vel) & (-term_sums[:, 2] < c.ang_vel)
 
-    def state_dict(self) -> dict[str, torch.Tensor]:
+    def state_dict(self) -> dict[str, Any]:
         """Everything :meth:`load_state_dict` needs to continue bit for bit (tensors on ``device``)."""
         s = self.state
         return {
             "pos": s.pos.clone(), "quat": s.quat.clone(), "vel": s.vel.clone(), "omega": s.omega.clone(),
-            "goal": self.goal.clone(), "t": self.t.clone(), "sums": self.sums.clone(),
-            "gen": self.gen.get_state(),
+            "goal": self.goal.clone(), "episode": self.episode.state_dict(), "gen": self.gen.get_state(),
         }  # fmt: skip
 
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         dev = self.device
         self.state = BodyState(*(state[k].to(dev).clone() for k in ("pos", "quat", "vel", "omega")))
-        self.goal, self.t, self.sums = (state[k].to(dev).clone() for k in ("goal", "t", "sums"))
+        self.goal = state["goal"].to(dev).clone()
+        self.episode.load_state_dict(state["episode"])
         self.gen.set_state(state["gen"])
+
+
+#: Weight boxes of the two levels (as the MuJoCo tasks': the paper's Easy and Hard).
+LEVELS = {"easy": (0.0, 1.0), "hard": (-1.0, 1.0)}
+#: The Oracle: Isaac Lab's scales divided by the largest (15) so that they fit both boxes, ratios kept.
+ORACLE = {name: scale / max(ISAAC_SCALES.values()) for name, scale in ISAAC_SCALES.items()}
+
+
+def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_envs: int = 50) -> Task:
+    """The paper's Quadcopter: fly to the goal and stay there, with the three Isaac Lab terms.
+
+    Training defaults follow the paper's Isaac settings (App. A, ``tab:hyperparameter``): 50 parallel envs,
+    lr 5e-4, 5 PPO epochs per batch, a weight step every 20 epochs and an exploration check every 100.
+
+    Args:
+        level: ``"easy"`` (weights in ``[0, 1]``) or ``"hard"`` (``[-1, 1]``).
+        criteria: The success test (default :class:`Criteria`'s).
+        num_envs: The default ``n_envs`` of a run.
+
+    Raises:
+        TaskError: For an unknown level.
+    """
+    if level not in LEVELS:
+        raise TaskError(f"task 'quadcopter': unknown level {level!r}; valid levels: {', '.join(LEVELS)}")
+    crit = criteria or Criteria()
+    p = QuadcopterParams()
+
+    def make_vec_env(n: int, seed: int, device: str) -> QuadcopterEnvs:
+        return QuadcopterEnvs(n, seed, device, criteria=crit)
+
+    return Task(
+        name=f"quadcopter-{level}",
+        make_vec_env=make_vec_env,
+        terms=TERM_NAMES,
+        bounds=LEVELS[level],
+        oracle=ORACLE,
+        description=(
+            f"Isaac Lab's Quadcopter in torch, {p.episode_steps} steps: survive, end within "
+            f"{crit.final_distance} m of the goal, sum |v|^2 dt < {crit.lin_vel}, "
+            f"sum |w|^2 dt < {crit.ang_vel}"
+        ),
+        defaults={
+            "algo": "ppo",
+            "n_envs": num_envs,
+            "n_steps": 24,
+            "grad_every": 20,
+            "explore_every": 100,
+            "episode_steps": p.episode_steps,
+            "ppo_config": {"n_epochs": 5, "lr": 5e-4, "batch_size": 300},
+        },
+    )

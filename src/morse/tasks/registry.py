@@ -24,6 +24,7 @@ _BUILTIN: dict[str, tuple[str, str, dict[str, Any], str | None]] = {
     "hopper": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "hopper"}, "mujoco"),
     "walker2d": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "walker2d"}, "mujoco"),
     "halfcheetah": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "halfcheetah"}, "mujoco"),
+    "quadcopter": ("morse.envs.quadcopter", "quadcopter_task", {}, None),
 }
 
 
