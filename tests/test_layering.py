@@ -19,7 +19,8 @@ ALLOWED: dict[str, set[str]] = {
     "inner": _LOW | {"tasks", "envs"},
     "trainer": _LOW | {"tasks", "envs", "weights", "inner", "outer", "plotting"},
     "integrations": _LOW | {"tasks", "envs", "weights", "inner", "outer", "trainer"},
-    "benchmarks": _LOW | {"tasks", "envs", "weights", "inner", "outer", "trainer", "integrations", "plotting"},
+    "benchmarks": _LOW
+    | {"tasks", "envs", "weights", "inner", "outer", "trainer", "integrations", "plotting"},
 }
 
 
