@@ -23,7 +23,7 @@ def test_limits_sit_at_the_95th_percentile_of_surviving_episodes():
     stats[:40, 0] = 0.0  # crashed episodes: their (large) values must not move the limits
     stats[:40, 1:] = 1e6
     crit = criteria(stats)
-    for j, key in enumerate(("final_distance", "lin_vel", "ang_vel")):
+    for j, key in enumerate(("distance", "lin_vel", "ang_vel")):
         q = np.quantile(stats[40:, j + 1], 0.95)
         assert q <= crit[key] <= q * 1.1
     rate = success(stats, crit)

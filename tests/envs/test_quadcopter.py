@@ -97,15 +97,19 @@ def test_goals_are_seeded_within_the_box_and_terms_read_the_distance():
 
 
 def test_success_needs_the_time_limit_and_the_criteria():
-    near = Criteria(final_distance=10.0)  # every goal is within 10 m: hovering to the limit succeeds
+    near = Criteria(distance=10.0 * 20 * P.dt)  # goals are within 10 m: hovering to the limit succeeds
     env = QuadcopterEnvs(4, seed=0, params=QuadcopterParams(episode_steps=20), criteria=near)
     total = torch.zeros(4, 3)
+    d0 = (env.goal - env.state.pos).norm(dim=1)  # hovering: the distance stays what the reset drew
     for _ in range(20):
         out = env.step(_act(4, HOVER))
         total += out.terms
+    torch.testing.assert_close(env.ended_distance, (d0 * 20 * P.dt).double(), atol=1e-4, rtol=0)
     assert out.success.all() and out.truncated.all()
     torch.testing.assert_close(out.term_sums, total.double(), atol=1e-6, rtol=0)
-    strict = QuadcopterEnvs(4, seed=0, params=QuadcopterParams(episode_steps=20), criteria=Criteria(0.01))
+    strict = QuadcopterEnvs(
+        4, seed=0, params=QuadcopterParams(episode_steps=20), criteria=Criteria(distance=0.01)
+    )
     for _ in range(20):
         out = strict.step(_act(4, HOVER))
     assert not out.success.any() and out.truncated.all()

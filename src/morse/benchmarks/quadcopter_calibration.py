@@ -4,8 +4,8 @@
 for ``--calibration-steps``, keeping its policy every ``--calibration-every`` steps, and evaluate each kept
 policy deterministically (mean action) on fresh episodes. The paper's criteria for its Quadcopter
 (``tab:definition``) bound the distance to the goal, the linear and the angular velocity; here they are,
-per episode: survival to the time limit, the final distance to the goal, and the integrals
-``sum |v_b|^2 dt`` and ``sum |w_b|^2 dt`` (the negated sums of the two velocity terms). Each limit is set
+per episode: survival to the time limit and the integrals ``sum |p - p*| dt``, ``sum |v_b|^2 dt`` and
+``sum |w_b|^2 dt`` (the last two the negated sums of the two velocity terms). Each limit is set
 at the 95th percentile of the final policy's surviving episodes (rounded up to two significant digits),
 so that the Oracle passes all of them together in about 85-90 % of its episodes (>= 80 % is the issue's
 floor); the env steps to 80 % success of the kept policies under the final criteria set the experiment's
@@ -41,7 +41,7 @@ def _round_up(x: float, digits: int = 2) -> float:
 
 
 def rollout_stats(learner: Any, n: int, seed: int) -> np.ndarray:
-    """``[n, 4]``: (survived, final distance, ``sum |v|^2 dt``, ``sum |w|^2 dt``) of ``n`` deterministic
+    """``[n, 4]``: (survived, ``sum |p - p*| dt``, ``sum |v|^2 dt``, ``sum |w|^2 dt``) of ``n`` deterministic
     episodes of ``learner``'s policy, one per env, from resets seeded ``(seed, i)``."""
     import torch
 
@@ -59,7 +59,7 @@ def rollout_stats(learner: Any, n: int, seed: int) -> np.ndarray:
             for i in torch.nonzero(new)[:, 0].tolist():
                 stats[i] = (
                     float(not out.terminated[i]),
-                    float(out.final_obs[i, 9:12].norm()),
+                    float(env.ended_distance[i]),
                     float(-out.term_sums[i, 1]),
                     float(-out.term_sums[i, 2]),
                 )
@@ -72,12 +72,12 @@ def criteria(stats: np.ndarray) -> dict[str, float]:
     """The limits from the final policy's episode statistics (see the module docstring)."""
     surv = stats[:, 0] > 0
     pool = stats[surv] if surv.any() else stats
-    keys = ("final_distance", "lin_vel", "ang_vel")
+    keys = ("distance", "lin_vel", "ang_vel")
     return {k: _round_up(float(np.quantile(pool[:, j + 1], QUANTILE))) for j, k in enumerate(keys)}
 
 
 def success(stats: np.ndarray, crit: dict[str, float]) -> float:
-    ok = (stats[:, 0] > 0) & (stats[:, 1] < crit["final_distance"])
+    ok = (stats[:, 0] > 0) & (stats[:, 1] < crit["distance"])
     ok &= (stats[:, 2] < crit["lin_vel"]) & (stats[:, 3] < crit["ang_vel"])
     return float(np.mean(ok))
 
@@ -130,7 +130,7 @@ def calibrate_one(steps: int, every: int, seed: int, run_root: str) -> dict[str,
         "episodes": len(final),
         "deterministic": True,
         "survival_rate": float(surv.mean()),
-        "final_distance": spread(final[surv, 1]) if surv.any() else None,
+        "distance_integral": spread(final[surv, 1]) if surv.any() else None,
         "lin_vel_integral": spread(final[surv, 2]) if surv.any() else None,
         "ang_vel_integral": spread(final[surv, 3]) if surv.any() else None,
         "recalibrated": {**crit, "oracle_success": success(final, crit)},
@@ -157,8 +157,8 @@ def calibrate(args: argparse.Namespace) -> int:
             "deterministic": True,
             "protocol": "App. A.2 with deterministic evaluation: train the Oracle for calibration_steps, "
             "evaluating its mean-action policy every calibration_every steps "
-            f"({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the end); each limit (final distance "
-            "to the goal, sum |v_b|^2 dt, sum |w_b|^2 dt) at the 95th percentile of the final policy's "
+            f"({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the end); each limit (sum |p - p*| dt, "
+            "sum |v_b|^2 dt, sum |w_b|^2 dt) at the 95th percentile of the final policy's "
             "surviving episodes, rounded up to two significant digits; success also needs survival to "
             "the time limit; the curve judges every kept policy by the final criteria",
             "envs": envs,

@@ -197,11 +197,13 @@ def terms(s: BodyState, goal: torch.Tensor, p: QuadcopterParams) -> torch.Tensor
 
 @dataclass(frozen=True)
 class Criteria:
-    """Success of one episode: it survives to the time limit, ends within ``final_distance`` of the goal,
-    and its integrals ``sum |v_b|^2 dt`` and ``sum |w_b|^2 dt`` stay below the limits (the paper's three
-    criteria: distance to goal, linear velocity, angular velocity)."""
+    """Success of one episode: it survives to the time limit and its integrals ``sum |p - p*| dt`` (m s),
+    ``sum |v_b|^2 dt`` and ``sum |w_b|^2 dt`` stay below the limits: the paper's three criteria (distance
+    to the goal, linear velocity, angular velocity), each accumulated over the episode. Integrating the
+    distance (rather than judging the last step) rewards reaching the goal early and staying there, and
+    does not hinge on a steady-state offset of a few centimetres."""
 
-    final_distance: float = 0.5
+    distance: float = float("inf")
     lin_vel: float = float("inf")
     ang_vel: float = float("inf")
 
@@ -241,6 +243,9 @@ class QuadcopterEnvs(VecEnv):
         self.state = BodyState(z.clone(), torch.zeros(num_envs, 4, device=self.device), z.clone(), z.clone())
         self.goal = z.clone()
         self.episode = EpisodeSums(num_envs, len(TERM_NAMES), self.device)
+        self.dist_int = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
+        #: ``sum |p - p*| dt`` of the episodes that ended at the last step (0 elsewhere), ``[N]``.
+        self.ended_distance = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
         self._restart(torch.ones(num_envs, dtype=torch.bool, device=self.device), self._draw(num_envs))
 
     def _draw(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
@@ -259,6 +264,7 @@ class QuadcopterEnvs(VecEnv):
         s.vel[mask] = 0.0
         s.omega[mask] = 0.0
         self.goal[mask] = goals
+        self.dist_int[mask] = 0.0
         self.episode.restart(torch.nonzero(mask)[:, 0])
 
     def reset(self, seeds: Sequence[int], env_ids: Sequence[int] | None = None) -> torch.Tensor:
@@ -290,6 +296,8 @@ class QuadcopterEnvs(VecEnv):
         truncated = (self.episode.length + 1 >= self.p.episode_steps) & ~terminated
         done = terminated | truncated
         length, term_sums = self.episode.add(r, done)
+        self.dist_int += (self.goal - self.state.pos).norm(dim=1).double() * self.p.dt
+        self.ended_distance = torch.where(done, self.dist_int, torch.zeros_like(self.dist_int))
         final_obs = observe(self.state, self.goal)
         success = truncated & self._meets_criteria(term_sums)
         self._restart(done, self._draw(int(done.sum())))
@@ -298,9 +306,8 @@ class QuadcopterEnvs(VecEnv):
 
     def _meets_criteria(self, term_sums: torch.Tensor) -> torch.Tensor:
         c = self.criteria
-        dist = (self.goal - self.state.pos).norm(dim=1)
         # term_sums hold -sum |v|^2 dt and -sum |w|^2 dt (terms 1, 2).
-        return (dist < c.final_distance) & (-term_sums[:, 1] < c.lin_vel) & (-term_sums[:, 2] < c.ang_vel)
+        return (self.dist_int < c.distance) & (-term_sums[:, 1] < c.lin_vel) & (-term_sums[:, 2] < c.ang_vel)
 
     def state_dict(self) -> dict[str, Any]:
         """Everything :meth:`load_state_dict` needs to continue bit for bit (tensors on ``device``)."""
@@ -308,6 +315,7 @@ class QuadcopterEnvs(VecEnv):
         return {
             "pos": s.pos.clone(), "quat": s.quat.clone(), "vel": s.vel.clone(), "omega": s.omega.clone(),
             "goal": self.goal.clone(), "episode": self.episode.state_dict(), "gen": self.gen.get_state(),
+            "dist_int": self.dist_int.clone(),
         }  # fmt: skip
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -316,6 +324,7 @@ class QuadcopterEnvs(VecEnv):
         self.goal = state["goal"].to(dev).clone()
         self.episode.load_state_dict(state["episode"])
         self.gen.set_state(state["gen"])
+        self.dist_int = state["dist_int"].to(dev).clone()
 
 
 #: Weight boxes of the two levels (as the MuJoCo tasks': the paper's Easy and Hard).
@@ -353,9 +362,8 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
         bounds=LEVELS[level],
         oracle=ORACLE,
         description=(
-            f"Isaac Lab's Quadcopter in torch, {p.episode_steps} steps: survive, end within "
-            f"{crit.final_distance} m of the goal, sum |v|^2 dt < {crit.lin_vel}, "
-            f"sum |w|^2 dt < {crit.ang_vel}"
+            f"Isaac Lab's Quadcopter in torch, {p.episode_steps} steps: survive, sum |p - p*| dt < "
+            f"{crit.distance}, sum |v|^2 dt < {crit.lin_vel}, sum |w|^2 dt < {crit.ang_vel}"
         ),
         defaults={
             "algo": "ppo",
