@@ -7,7 +7,8 @@ resumes the episodes in progress bit for bit.
   forces, mocap), the env's ``np_random`` state and the wrappers' counters (``TimeLimit``'s elapsed steps).
   Restored in place, so :class:`morse.envs.batched_mujoco.BatchedLocomotion` keeps stepping the same objects.
 * Any other env: the whole (wrapped) env pickled; restoring replaces the env object.
-* An env that does not pickle: no state (:func:`get_env_state` returns None); the caller restarts its
+* An env that does not pickle, or pickles only its constructor arguments (``gymnasium.utils.EzPickle``,
+  e.g. MO-Gymnasium's envs): no state (:func:`get_env_state` returns None); the caller restarts its
   episodes.
 """
 
@@ -74,10 +75,26 @@ def get_env_state(env: gym.Env) -> dict[str, Any] | None:
             "seed": getattr(raw, "_np_random_seed", None),
             "wrappers": wrappers,
         }
+    if _ez_pickled(env):
+        return None
     try:
         return {"kind": "pickle", "env": pickle.dumps(env)}
     except Exception:  # any pickling failure means "cannot be saved"
         return None
+
+
+def _ez_pickled(env: Any) -> bool:
+    """Some layer of ``env`` is a ``gymnasium.utils.EzPickle``: it pickles as its constructor arguments, so
+    unpickling builds a fresh env and the episode in progress would be lost, not saved (MO-Gymnasium's
+    envs, Gymnasium's Box2D and MuJoCo envs)."""
+    from gymnasium.utils import EzPickle
+
+    layer = env
+    while layer is not None:
+        if isinstance(layer, EzPickle):
+            return True
+        layer = getattr(layer, "env", None)
+    return False
 
 
 def set_env_state(env: gym.Env, state: dict[str, Any]) -> gym.Env:
