@@ -327,6 +327,13 @@ class QuadcopterEnvs(VecEnv):
         self.dist_int = state["dist_int"].to(dev).clone()
 
 
+#: The criteria calibrated by ``morse experiment isaac --calibrate`` (results/calibration_isaac/): the
+#: 95th percentiles of the Oracle's deterministic episodes after 2.4M env steps.
+CRITERIA = Criteria(distance=1.7, lin_vel=9.1, ang_vel=320.0)
+#: Env steps per run: the calibration's length (the Oracle's success there 0.92; it first reached 0.8 at
+#: 1.08M and dipped below it until 1.8M).
+BUDGET = 2_400_000
+
 #: Weight boxes of the two levels (as the MuJoCo tasks': the paper's Easy and Hard).
 LEVELS = {"easy": (0.0, 1.0), "hard": (-1.0, 1.0)}
 #: The Oracle: Isaac Lab's scales divided by the largest (15) so that they fit both boxes, ratios kept.
@@ -341,7 +348,7 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
 
     Args:
         level: ``"easy"`` (weights in ``[0, 1]``) or ``"hard"`` (``[-1, 1]``).
-        criteria: The success test (default :class:`Criteria`'s).
+        criteria: The success test (default :data:`CRITERIA`, calibrated).
         num_envs: The default ``n_envs`` of a run.
 
     Raises:
@@ -349,7 +356,7 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
     """
     if level not in LEVELS:
         raise TaskError(f"task 'quadcopter': unknown level {level!r}; valid levels: {', '.join(LEVELS)}")
-    crit = criteria or Criteria()
+    crit = criteria or CRITERIA
     p = QuadcopterParams()
 
     def make_vec_env(n: int, seed: int, device: str) -> QuadcopterEnvs:
@@ -372,6 +379,7 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
             "grad_every": 20,
             "explore_every": 100,
             "episode_steps": p.episode_steps,
+            "total_steps": BUDGET,
             "ppo_config": {"n_epochs": 5, "lr": 5e-4, "batch_size": 300},
         },
     )
