@@ -344,7 +344,8 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
     """The paper's Quadcopter: fly to the goal and stay there, with the three Isaac Lab terms.
 
     Training defaults follow the paper's Isaac settings (App. A, ``tab:hyperparameter``): 50 parallel envs,
-    lr 5e-4, 5 PPO epochs per batch, a weight step every 20 epochs and an exploration check every 100.
+    lr 5e-4 adapted to a KL of 0.01, value coefficient 1.0, entropy 0.01, 5 PPO epochs per batch, a weight
+    step every 20 epochs and an exploration check every 100.
 
     Args:
         level: ``"easy"`` (weights in ``[0, 1]``) or ``"hard"`` (``[-1, 1]``).
@@ -380,6 +381,14 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
             "explore_every": 100,
             "episode_steps": p.episode_steps,
             "total_steps": BUDGET,
-            "ppo_config": {"n_epochs": 5, "lr": 5e-4, "batch_size": 300},
+            # App. A (Isaac): adaptive lr with KL 0.01, value coefficient 1.0, entropy 0.01; 4 minibatches.
+            "ppo_config": {
+                "n_epochs": 5,
+                "lr": 5e-4,
+                "batch_size": 300,
+                "desired_kl": 0.01,
+                "vf_coef": 1.0,
+                "ent_coef": 0.01,
+            },
         },
     )

@@ -44,6 +44,11 @@ class PPOConfig:
         normalize_advantage: Normalise the shaped advantage over the whole batch (in the update and in ``G``).
         normalize_obs: Running observation normalisation.
         normalize_returns: Regress each value head on its return normalised by running statistics.
+        desired_kl: Adapt the learning rate to this KL between the rollout policy and the current one, as
+            rsl-rl's "adaptive" schedule (paper App. A: the Isaac tasks): per minibatch, divided by 1.5 when
+            the KL exceeds twice it, multiplied by 1.5 below half of it, kept in ``[1e-5, 1e-2]``; the KL is
+            the minibatch's ``E[(r - 1) - log r]`` estimate (rsl-rl uses the Gaussians' closed form). None:
+            the fixed ``lr``.
         bootstrap_truncation: At a time-limit truncation, add ``gamma * V_k(s_final)`` to each heuristic
             reward (:func:`morse.inner.storage.bootstrap_truncated`); off: a time limit is a terminal state.
         l2: L2 coefficient on the actor, applied by the update and inside ``G`` (0: none, as SB3 and
@@ -66,6 +71,7 @@ class PPOConfig:
     normalize_obs: bool = True
     normalize_returns: bool = True
     bootstrap_truncation: bool = True
+    desired_kl: float | None = None
     l2: float = 0.0
     hidden: tuple[int, ...] = (64, 64)
     log_std_init: float = 0.0
@@ -171,6 +177,8 @@ class PPO(SurrogateObjectives):
                 logp, entropy = self.actor.log_prob_entropy(obs[idx], actions[idx])
                 log_ratio = logp - old_logp[idx]
                 ratio = log_ratio.exp()
+                if cfg.desired_kl is not None:
+                    self._adapt_lr(((ratio - 1) - log_ratio).mean())
                 adv = adv_all[idx]
                 pg_loss1 = -adv * ratio
                 pg_loss2 = -adv * torch.clamp(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range)
@@ -204,7 +212,26 @@ class PPO(SurrogateObjectives):
                         ).detach()
                     )
         means = torch.stack(stats).double().mean(0).tolist()
-        return {f"train/{k}": v for k, v in zip(_STAT_NAMES, means, strict=True)}
+        out = {f"train/{k}": v for k, v in zip(_STAT_NAMES, means, strict=True)}
+        if cfg.desired_kl is not None:
+            out["train/lr"] = self.lr
+        return out
+
+    @torch.no_grad()
+    def _adapt_lr(self, kl: torch.Tensor) -> None:
+        """rsl-rl's adaptive schedule: the learning rate follows ``cfg.desired_kl`` (:class:`PPOConfig`)."""
+        target = float(self.cfg.desired_kl)
+        group = self.opt.param_groups[0]
+        kl_now = float(kl)
+        if kl_now > 2.0 * target:
+            group["lr"] = max(1e-5, group["lr"] / 1.5)
+        elif 0.0 < kl_now < 0.5 * target:
+            group["lr"] = min(1e-2, group["lr"] * 1.5)
+
+    @property
+    def lr(self) -> float:
+        """The current learning rate (``cfg.lr`` unless ``desired_kl`` adapts it)."""
+        return float(self.opt.param_groups[0]["lr"])
 
     def reset_policy(self) -> None:
         orthogonal_init(self.actor.net, 0.01)
