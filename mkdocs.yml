@@ -75,6 +75,7 @@ nav:
       - Opt-in settings: results/opt-in.md
       - Committed reports:
           - results/synthetic: results/files/synthetic.md
+          - results/synthetic_d9: results/files/synthetic-d9.md
           - results/cartpole: results/files/cartpole.md
           - results/ppo_parity: results/files/ppo-parity.md
           - results/headline/hopper: results/files/headline-hopper.md
