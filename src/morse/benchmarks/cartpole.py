@@ -17,6 +17,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from morse.benchmarks.backends import add_backend_arguments, backend_from_args
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment
 from morse.envs.cartpole_mo import cartpole_mo_task
 from morse.trainer.config import TrainConfig
@@ -42,13 +43,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid", type=float, nargs="*", default=[0.0, 0.5, 1.0], help="grid values per weight")
     p.add_argument("--out", default="results/cartpole")
     p.add_argument("--runs-dir", default="runs/experiments/cartpole")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=2, help="runs at a time on the local backend")
     p.add_argument(
         "--allow-mixed",
         action="store_true",
         help="accept rows of several code hashes / commits or of uncommitted (-dirty) code in one results "
         "file and its table (which then says it is mixed: not a headline table)",
     )
+    add_backend_arguments(p)
 
 
 def _config(method: str, seed: int, steps: int, init: dict[str, float] | None = None) -> TrainConfig:
@@ -86,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         for pt in grid_points
     ]
     extra = {"task": "cartpole-mo", "steps": args.steps, "seeds": args.seeds}
+    backend = backend_from_args(args)
 
     def run(run_specs: list[RunSpec], extra: dict[str, Any]) -> dict[str, Any]:
         return run_experiment(
@@ -98,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
             extra=extra,
             allow_mixed=args.allow_mixed,
             refuse_dirty=True,
+            backend=backend,
         )
 
     data = run(specs, extra)

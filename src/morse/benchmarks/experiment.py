@@ -5,6 +5,8 @@ and a key; ``results.json`` is rewritten atomically after every finished run, an
 in it (with the same config ``overrides``) are skipped. A crashing run is recorded as an error and never
 takes finished results with it. Every write re-reads the file under a lock and merges by key, so two
 experiment processes may append to one results file at the same time without losing each other's rows.
+The runs execute on a :mod:`~morse.benchmarks.backends` backend (local processes by default, or Ray tasks);
+whichever it is, this process alone writes the results file, and a restarted run resumes its checkpoint.
 
 Provenance: every row carries ``commit`` and ``code_hash`` (:mod:`morse.utils.provenance`; the hash is the
 one the run's worker computed), the file carries ``commit``, ``code_hash`` and ``versions`` (of the packages
@@ -28,11 +30,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from morse.benchmarks.backends import Backend, LocalBackend, driver_expect
 from morse.trainer.config import TrainConfig
 from morse.trainer.run_dir import RunDir
 from morse.utils import provenance
 from morse.utils.io import atomic_write_json, read_json
-from morse.utils.procs import WorkerDied, imap_processes
+from morse.utils.procs import WorkerDied
 from morse.utils.stats import summarize
 
 
@@ -247,6 +250,7 @@ def run_experiment(
     aliases: dict[str, tuple[str, dict[str, Any]]] | None = None,
     allow_mixed: bool = False,
     refuse_dirty: bool = False,
+    backend: Backend | None = None,
 ) -> dict[str, Any]:
     """Run every spec not yet in ``results_path``; returns the final results dict.
 
@@ -255,7 +259,7 @@ def run_experiment(
         results_path: ``results.json`` to append to.
         run_root: Parent of the per-run directories.
         command: The command line, recorded in the file.
-        workers: Parallel processes (2 on this machine's 2 cores).
+        workers: Parallel processes of the local backend (2 on this machine's 2 cores).
         summarize_fn: ``runs -> summary rows`` (default: by method).
         extra: More top-level fields to write.
         log: Progress messages.
@@ -266,6 +270,9 @@ def run_experiment(
             docstring); otherwise that is refused before anything runs.
         refuse_dirty: Refuse to run uncommitted code (``-dirty``) unless ``allow_mixed``: for callers whose
             report refuses such rows.
+        backend: Where the runs execute (:mod:`morse.benchmarks.backends`; default: local processes).
+            This process alone writes ``results_path``, whichever the backend; a Ray worker whose code or
+            package versions differ from this process's refuses its run unless ``allow_mixed``.
 
     Raises:
         ValueError: Mixed provenance (:func:`check_append`), before anything runs.
@@ -309,7 +316,8 @@ def run_experiment(
 
     out = write(None)
     args = [(s, str(run_root), commit) for s in todo]
-    finished = imap_processes(_star, args, max(1, min(workers, len(args) or 1)), on_death="yield")
+    backend = backend or LocalBackend()
+    finished = backend.imap(_star, args, workers, on_death="yield", expect=driver_expect(allow_mixed))
     for i, (j, row) in enumerate(finished, 1):
         if isinstance(row, WorkerDied):  # killed, segfault: recorded like a crash, the other runs go on
             row = _error_row(todo[j], f"WorkerDied: {row}", "")

@@ -18,6 +18,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from morse.benchmarks.backends import Backend, add_backend_arguments, backend_from_args
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment, summarize_by
 from morse.benchmarks.landing import landing_stats, landing_table
 from morse.benchmarks.paired import paired_stats, paired_table
@@ -64,7 +65,7 @@ def add_arguments(
     )
     p.add_argument("--out", default=out)
     p.add_argument("--runs-dir", default=f"runs/experiments/{Path(out).name}")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=2, help="runs at a time on the local backend")
     p.add_argument(
         "--set",
         nargs="*",
@@ -93,6 +94,7 @@ def add_arguments(
         help="accept rows of several code hashes / commits or of uncommitted (-dirty) code in one results "
         "file and its report (which then says it is mixed: not a headline table)",
     )
+    add_backend_arguments(p)
 
 
 def add_isaac_arguments(p: argparse.ArgumentParser) -> None:
@@ -102,14 +104,22 @@ def add_isaac_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_isaac(args: argparse.Namespace) -> int:
     if args.calibrate:
+        _local_only(backend_from_args(args))
         from morse.benchmarks.quadcopter_calibration import calibrate
 
         return calibrate(args)
     return run(args)
 
 
+def _local_only(backend: Backend) -> None:
+    if backend.name != "local":
+        raise ValueError("--calibrate runs on the local backend only: leave out --backend ray")
+
+
 def run(args: argparse.Namespace) -> int:
+    backend = backend_from_args(args)
     if args.calibrate and args.env[0] not in ISAAC_ENVS:
+        _local_only(backend)
         from morse.benchmarks.calibration import calibrate
 
         return calibrate(args)
@@ -151,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         aliases=aliases,
         allow_mixed=args.allow_mixed,
         refuse_dirty=True,
+        backend=backend,
     )
     write_report(data, out, command, args.allow_mixed)
     print((out / "table.md").read_text())

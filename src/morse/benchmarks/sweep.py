@@ -25,12 +25,12 @@ from typing import Any
 
 import numpy as np
 
+from morse.benchmarks.backends import add_backend_arguments, backend_from_args, driver_expect
 from morse.benchmarks.experiment import check_append, curve_rows, load_results, merge_row, resumable
 from morse.benchmarks.speed import first_crossing
 from morse.trainer.config import TrainConfig
 from morse.utils import provenance
 from morse.utils.io import atomic_write_json, atomic_write_text, command_line, read_json
-from morse.utils.procs import imap_processes
 from morse.utils.stats import summarize
 
 LABEL = "Optuna TPE (constant weights)"
@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target", type=float, default=0.8, help="success rate whose first crossing we report")
     p.add_argument("--out", default="results/mujoco_optuna")
     p.add_argument("--runs-dir", default="runs/experiments/optuna")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=2, help="sweeps at a time on the local backend")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig overrides")
     p.add_argument(
         "--compare",
@@ -60,6 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="add rows to a results file whose rows other code (code hash / commit) made",
     )
+    add_backend_arguments(p)
 
 
 def _trial_config(args: dict[str, Any], seed: int, weights: dict[str, float]) -> TrainConfig:
@@ -165,6 +166,7 @@ def run(ns: argparse.Namespace) -> int:
         "overrides": TrainConfig.parse_overrides(ns.set),
         "command": command_line(ns),
     }
+    backend = backend_from_args(ns)
     if ns.trials < 1 or ns.trial_steps < 1:
         raise ValueError(f"--trials and --trial-steps must be >= 1, got {ns.trials} and {ns.trial_steps}")
     out = Path(ns.out)
@@ -185,7 +187,7 @@ def run(ns: argparse.Namespace) -> int:
     commit = here["commit"]
     print(f"{ns.seeds - len(todo)} sweeps already finished, {len(todo)} to go -> {path}")
     jobs = [(args, s, commit) for s in todo]
-    for _, row in imap_processes(_star, jobs, max(1, min(ns.workers, len(todo) or 1))):
+    for _, row in backend.imap(_star, jobs, ns.workers, expect=driver_expect(ns.allow_mixed)):
         row["settings"] = {k: args[k] for k in keep}
         merge_row(path, row, lambda runs: _results(runs, args))
         hit = row["steps_to_target"]

@@ -23,21 +23,24 @@ class WorkerDied(RuntimeError):
 
     Attributes:
         index: Position of the job in the job list.
-        exitcode: The process's exit code (negative: killed by that signal).
+        exitcode: The process's exit code (negative: killed by that signal; None: unknown, e.g. on Ray).
     """
 
-    def __init__(self, index: int, job: Any, exitcode: int | None) -> None:
+    def __init__(self, index: int, job: Any, exitcode: int | None, how: str | None = None) -> None:
+        """``how`` says how it died where the caller knows (a remote backend); else it is read from
+        ``exitcode``."""
         self.index, self.exitcode = index, exitcode
-        if exitcode is not None and exitcode < 0:
-            try:
-                how = f"was killed by {signal.Signals(-exitcode).name}"
-            except ValueError:
-                how = f"was killed by signal {-exitcode}"
-            if exitcode == -signal.SIGKILL:
-                how += " (out of memory?)"
-        else:
-            how = f"exited with code {exitcode} before sending a result"
-        super().__init__(f"the worker of job {index} ({_short(job)}) {how}")
+        super().__init__(f"the worker of job {index} ({_short(job)}) {how or _how(exitcode)}")
+
+
+def _how(exitcode: int | None) -> str:
+    if exitcode is None or exitcode >= 0:
+        return f"exited with code {exitcode} before sending a result"
+    try:
+        how = f"was killed by {signal.Signals(-exitcode).name}"
+    except ValueError:
+        how = f"was killed by signal {-exitcode}"
+    return how + (" (out of memory?)" if exitcode == -signal.SIGKILL else "")
 
 
 def _short(job: Any, n: int = 120) -> str:
