@@ -22,7 +22,13 @@ def build() -> morse.Task:
         },
         success=lambda ep: ep.length == 100 and not ep.terminated and ep.next_obs[0] < -0.3,
         bounds=(0.0, 1.0),
-        defaults={"algo": "reinforce", "n_envs": 10, "n_steps": 100, "episode_steps": 100, "explore_every": 25},
+        defaults={
+            "algo": "reinforce",
+            "n_envs": 10,
+            "n_steps": 100,
+            "episode_steps": 100,
+            "explore_every": 25,
+        },
     )
 
 

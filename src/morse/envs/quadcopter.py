@@ -329,9 +329,9 @@ class QuadcopterEnvs(VecEnv):
 
 #: The criteria calibrated by ``morse experiment isaac --calibrate`` (results/calibration_isaac/): the
 #: 95th percentiles of the Oracle's deterministic episodes after 2.4M env steps.
-CRITERIA = Criteria(distance=1.7, lin_vel=9.1, ang_vel=320.0)
-#: Env steps per run: the calibration's length (the Oracle's success there 0.92; it first reached 0.8 at
-#: 1.08M and dipped below it until 1.8M).
+CRITERIA = Criteria(distance=1.6, lin_vel=11.0, ang_vel=250.0)
+#: Env steps per run: the calibration's length, 1.8x the Oracle's steps to 80 % success (1.32M; 0.91 at
+#: 2.4M).
 BUDGET = 2_400_000
 
 #: Weight boxes of the two levels (as the MuJoCo tasks': the paper's Easy and Hard).
