@@ -67,6 +67,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
         "morse.benchmarks.lookahead",
         "hypergradient curvatures against the finite-difference effect of one inner update",
     ),
+    (
+        "bench",
+        "vec-throughput",
+        "morse.benchmarks.vec_throughput",
+        "env steps/s of a vectorised task's VecEnv (physics and terms, no learner)",
+    ),
     ("bench", "throughput", "morse.benchmarks.ppo_reference:throughput", "env steps/s: SB3, our PPO, MORSE"),
     ("bench", "overhead", "morse.benchmarks.ppo_reference:overhead", "outer-loop cost on cartpole-mo"),
 ]
