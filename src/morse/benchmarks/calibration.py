@@ -205,14 +205,10 @@ def _merged(out: Path, rows: list[dict[str, Any]], command: str) -> tuple[list[d
     return kept + rows, [*commands, command]
 
 
-def calibrate(args: argparse.Namespace) -> int:
-    """Calibrate each env of ``args.env`` (one worker process each) into ``OUT/calibration.json`` (merged
-    with the other envs of a file made by the same code)."""
-    out = Path(args.out) / "calibration.json"
-    jobs = [(env, args.calibration_steps, args.calibration_every, 0, args.runs_dir) for env in args.env]
-    done = dict(imap_processes(_calibrate_star, jobs, args.workers))
-    command = command_line(args)
-    envs, commands = _merged(out, [done[i] for i in range(len(jobs))], command)
+def write_calibration(out: Path, rows: list[dict[str, Any]], command: str, protocol: str) -> None:
+    """``out`` (a calibration.json) with ``rows`` merged into the envs of a file made by the same code, the
+    commands behind them, the provenance and the protocol, written atomically."""
+    envs, commands = _merged(out, rows, command)
     atomic_write_json(
         out,
         {
@@ -221,15 +217,27 @@ def calibrate(args: argparse.Namespace) -> int:
             **provenance.current(),
             "versions": provenance.package_versions(),
             "deterministic": True,
-            "protocol": "App. A.2 with deterministic evaluation: train the Oracle (table weights) for "
-            "calibration_steps, evaluating its mean-action policy every calibration_every steps "
-            f"({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the end); final x: the table's threshold "
-            "if >= 95 % of the final episodes pass it (Hopper, Walker2d: always the table's), else their 5th "
-            "percentile; ctrl: the 95th percentile of the per-episode max ||a||^2 of the episodes passing x; "
-            "where that is the action dim (no per-step limit binds), ctrl_mean: the 95th percentile of the "
-            "per-episode mean ||a||^2; the curve judges every kept policy by the final criteria",
+            "protocol": protocol,
             "envs": envs,
         },
     )
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    """Calibrate each env of ``args.env`` (one worker process each) into ``OUT/calibration.json`` (merged
+    with the other envs of a file made by the same code)."""
+    out = Path(args.out) / "calibration.json"
+    jobs = [(env, args.calibration_steps, args.calibration_every, 0, args.runs_dir) for env in args.env]
+    done = dict(imap_processes(_calibrate_star, jobs, args.workers))
+    protocol = (
+        "App. A.2 with deterministic evaluation: train the Oracle (table weights) for "
+        "calibration_steps, evaluating its mean-action policy every calibration_every steps "
+        f"({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the end); final x: the table's threshold "
+        "if >= 95 % of the final episodes pass it (Hopper, Walker2d: always the table's), else their 5th "
+        "percentile; ctrl: the 95th percentile of the per-episode max ||a||^2 of the episodes passing x; "
+        "where that is the action dim (no per-step limit binds), ctrl_mean: the 95th percentile of the "
+        "per-episode mean ||a||^2; the curve judges every kept policy by the final criteria"
+    )
+    write_calibration(out, [done[i] for i in range(len(jobs))], command_line(args), protocol)
     print(out.read_text())
     return 0

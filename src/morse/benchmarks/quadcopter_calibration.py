@@ -21,10 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from morse.benchmarks.calibration import HORIZON, _merged, _train_keeping_policies
+from morse.benchmarks.calibration import HORIZON, _train_keeping_policies, write_calibration
 from morse.trainer.config import TrainConfig
-from morse.utils import provenance
-from morse.utils.io import atomic_write_json, command_line
+from morse.utils.io import command_line
 
 FINAL_EPISODES = 400
 CURVE_EPISODES = 200
@@ -145,24 +144,14 @@ def calibrate(args: argparse.Namespace) -> int:
     the same code)."""
     out = Path(args.out) / "calibration.json"
     row = calibrate_one(args.calibration_steps, args.calibration_every, 0, args.runs_dir)
-    command = command_line(args)
-    envs, commands = _merged(out, [row], command)
-    atomic_write_json(
-        out,
-        {
-            "command": command,
-            "commands": commands,
-            **provenance.current(),
-            "versions": provenance.package_versions(),
-            "deterministic": True,
-            "protocol": "App. A.2 with deterministic evaluation: train the Oracle for calibration_steps, "
-            "evaluating its mean-action policy every calibration_every steps "
-            f"({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the end); each limit (sum |p - p*| dt, "
-            "sum |v_b|^2 dt, sum |w_b|^2 dt) at the 95th percentile of the final policy's "
-            "surviving episodes, rounded up to two significant digits; success also needs survival to "
-            "the time limit; the curve judges every kept policy by the final criteria",
-            "envs": envs,
-        },
+    protocol = (
+        "App. A.2 with deterministic evaluation: train the Oracle for calibration_steps, evaluating its "
+        f"mean-action policy every calibration_every steps ({CURVE_EPISODES} fresh episodes; "
+        f"{FINAL_EPISODES} at the end); each limit (sum |p - p*| dt, sum |v_b|^2 dt, sum |w_b|^2 dt) at "
+        "the 95th percentile of the final policy's surviving episodes, rounded up to two significant "
+        "digits; success also needs survival to the time limit; the curve judges every kept policy by "
+        "the final criteria"
     )
+    write_calibration(out, [row], command_line(args), protocol)
     print(out.read_text())
     return 0
