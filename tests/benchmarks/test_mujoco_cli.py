@@ -125,3 +125,19 @@ def test_calibrate_writes_both_thresholds_per_env(tmp_path):
     assert kept.stat().st_mtime_ns == before
     assert entry["halfcheetah"] == data["envs"][1]  # the other env of the same code is kept
     assert merged["commands"] == [data["command"], "morse " + " ".join(longer)]
+
+
+def test_the_isaac_experiment_runs_the_quadcopter_and_writes_its_report(tmp_path, capsys, clean_commit):
+    args = ["experiment", "isaac", "--level", "hard", "--methods", "Oracle", "MORSE", "--seeds", "1"]
+    args += ["--steps", "2400", "--workers", "1", "--set", "n_envs=8", "n_steps=50", "eval_episodes=8"]
+    args += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    assert main(args) == 0
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    rows = {r["key"]: r for r in data["runs"]}
+    assert set(rows) == {"quadcopter/easy/Oracle/s0", "quadcopter/hard/Oracle/s0", "quadcopter/hard/MORSE/s0"}
+    assert set(rows["quadcopter/hard/MORSE/s0"]["final_weights"]) == {
+        "task", "distance_to_goal", "lin_vel", "ang_vel",
+    }  # fmt: skip
+    for name in ("table.md", "success_quadcopter_hard.png", "landscape_quadcopter_hard.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+    capsys.readouterr()

@@ -289,12 +289,12 @@ def _plot_curves(data: dict[str, Any], out: Path) -> None:
 
 
 def _plot_weights(data: dict[str, Any], out: Path) -> None:
-    from morse.envs.mujoco_tasks import mujoco_task
     from morse.plotting.mujoco import plot_success_landscape, plot_weight_pca
+    from morse.tasks.registry import make_task
 
     for env, level in sorted({(r["env"], r["level"]) for r in data["runs"] if "curve" in r}):
         runs = [r for r in data["runs"] if (r["env"], r["level"]) == (env, level) and "curve" in r]
-        task = mujoco_task(env, level)
+        task = make_task(env, level=level)  # a MuJoCo or an Isaac-half task
         oracle = task.weight_vector(task.oracle, "oracle")
         if any(r["method"] != "Oracle" for r in runs):
             plot_weight_pca(
