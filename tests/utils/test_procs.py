@@ -47,7 +47,10 @@ def test_a_worker_exception_is_reraised_with_its_traceback():
 
 
 def test_a_dead_worker_is_named_not_waited_for():
+    # One worker: job 1 is the first to die (with two, jobs 1 and 2 run together and either may die first).
     with pytest.raises(WorkerDied, match=r"job 1 \(1\) was killed by SIGKILL \(out of memory\?\)"):
+        list(imap_processes(_die, [0, 1, 2, 3], workers=1))
+    with pytest.raises(WorkerDied, match=r"job [12] \([12]\) (was killed by SIGKILL|exited with code 3)"):
         list(imap_processes(_die, [0, 1, 2, 3], workers=2))
     got = dict(imap_processes(_die, [0, 1, 2, 3], workers=2, on_death="yield"))
     assert got[0] == 0 and got[3] == 3
