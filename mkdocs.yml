@@ -72,12 +72,14 @@ nav:
       - Multi-objective CartPole: results/cartpole.md
       - PPO and throughput: results/ppo.md
       - MuJoCo: results/mujoco.md
+      - Isaac-half tasks: results/isaac.md
       - Opt-in settings: results/opt-in.md
       - Committed reports:
           - results/synthetic: results/files/synthetic.md
           - results/synthetic_d9: results/files/synthetic-d9.md
           - results/cartpole: results/files/cartpole.md
           - results/ppo_parity: results/files/ppo-parity.md
+          - results/isaac_headline: results/files/isaac-headline.md
           - results/headline/hopper: results/files/headline-hopper.md
           - results/headline_pilot_1m: results/files/headline-pilot-1m.md
           - results/mujoco_headline: results/files/mujoco-headline.md
