@@ -91,6 +91,30 @@ def _success(stats: np.ndarray, th: Thresholds) -> float:
     return float(np.mean(ok))
 
 
+def oracle_config(task: Any, spec: str, seed: int, steps: int) -> TrainConfig:
+    """The Oracle's calibration run of ``spec`` (its easy level): the task's defaults and PPO settings, the
+    :data:`HORIZON` as its length (so that a longer calibration resumes the same run), no final evaluation.
+
+    Raises:
+        ValueError: ``steps`` is beyond the horizon.
+    """
+    if steps > HORIZON:
+        raise ValueError(f"--calibration-steps {steps} is beyond the calibration horizon {HORIZON}")
+    return TrainConfig(
+        **{
+            **TrainConfig.task_defaults(task.defaults),
+            "task": spec,
+            "task_kwargs": {"level": "easy"},
+            "method": "oracle",
+            "seed": seed,
+            "total_steps": HORIZON,
+            "learner": dict(task.defaults["ppo_config"]),
+            "eval_episodes": 0,
+            "checkpoint_every": 10**9,
+        }
+    )
+
+
 def _train_keeping_policies(
     cfg: TrainConfig, task: Any, out: Path, steps: int, every: int
 ) -> list[tuple[int, Path]]:
@@ -131,22 +155,8 @@ def calibrate_one(env: str, steps: int, every: int, seed: int, run_root: str) ->
 
     torch.set_num_threads(1)
     task = mujoco_task(env, "easy", TABLE_THRESHOLDS[env])
-    cfg = TrainConfig(
-        **{
-            **TrainConfig.task_defaults(task.defaults),
-            "task": env,
-            "task_kwargs": {"level": "easy"},
-            "method": "oracle",
-            "seed": seed,
-            "total_steps": HORIZON,
-            "learner": dict(task.defaults["ppo_config"]),
-            "eval_episodes": 0,
-            "checkpoint_every": 10**9,
-        }
-    )
+    cfg = oracle_config(task, env, seed, steps)
     out = Path(run_root) / f"calibrate_{env}_s{seed}"
-    if steps > HORIZON:
-        raise ValueError(f"--calibration-steps {steps} is beyond the calibration horizon {HORIZON}")
     kept = _train_keeping_policies(cfg, task, out, steps, every)
     trainer = Trainer(cfg, task)
     act_dim = int(np.prod(trainer.runner.action_space.shape))

@@ -21,8 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from morse.benchmarks.calibration import HORIZON, _train_keeping_policies, write_calibration
-from morse.trainer.config import TrainConfig
+from morse.benchmarks.calibration import _train_keeping_policies, oracle_config, write_calibration
 from morse.utils.io import command_line
 
 FINAL_EPISODES = 400
@@ -90,21 +89,7 @@ def calibrate_one(steps: int, every: int, seed: int, run_root: str) -> dict[str,
 
     torch.set_num_threads(1)
     task = quadcopter_task("easy")
-    cfg = TrainConfig(
-        **{
-            **TrainConfig.task_defaults(task.defaults),
-            "task": "quadcopter",
-            "task_kwargs": {"level": "easy"},
-            "method": "oracle",
-            "seed": seed,
-            "total_steps": HORIZON,
-            "learner": dict(task.defaults["ppo_config"]),
-            "eval_episodes": 0,
-            "checkpoint_every": 10**9,
-        }
-    )
-    if steps > HORIZON:
-        raise ValueError(f"--calibration-steps {steps} is beyond the calibration horizon {HORIZON}")
+    cfg = oracle_config(task, "quadcopter", seed, steps)
     out = Path(run_root) / f"calibrate_quadcopter_s{seed}"
     kept = _train_keeping_policies(cfg, task, out, steps, every)
     trainer = Trainer(cfg, task)
