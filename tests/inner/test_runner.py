@@ -45,17 +45,17 @@ def test_trainer_perf_is_unbiased_and_counts_only_episodes_started_since_the_las
     tr = Trainer(cfg, task)
     for _ in range(cfg.n_epochs):
         tr.run_epoch()
-    assert len(tr.recent) == 400  # the most recent perf_episodes
+    assert len(tr.outer.recent) == 400  # the most recent perf_episodes
     assert abs(tr.perf() - P_SUCCESS) < binomial_halfwidth(P_SUCCESS, 400)
     seen, take = [], tr.runner.take_released
     tr.runner.take_released = lambda: (out := take(), seen.extend(out))[0]
-    tr._jump(np.array([1.0, 0.0]), reset_policy=False)
-    assert tr.recent_since == 30 * 16 and not tr.recent
+    tr.outer.jump(tr, np.array([1.0, 0.0]), reset_policy=False)
+    assert tr.outer.recent_since == 30 * 16 and not tr.outer.recent
     for _ in range(5):
         tr.run_epoch()
     since = [r.success for s, r in seen if s >= 30 * 16]
     assert len(since) < len(seen)  # episodes in progress at the jump were released after it, not counted
-    assert list(tr.recent) == since
+    assert list(tr.outer.recent) == since
     tr.runner.close()
 
 

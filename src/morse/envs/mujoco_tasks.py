@@ -147,7 +147,7 @@ def mujoco_task(name: str, level: str = "easy", thresholds: Thresholds | None = 
             "grad_every": hp["grad_every"],
             "explore_every": hp["explore_every"],
             # Under the Oracle's weights success shows within 5 of a 10-epoch window (Hopper), so the
-            # ``morse`` gate only waits for weights with P > 0 (see Trainer._inner_still_improving).
+            # ``morse`` gate only waits for weights with P > 0 (see OuterLoop._inner_still_improving).
             "wait_needs_success": True,
             "episode_steps": EPISODE_STEPS,
             "total_steps": BUDGETS[name],

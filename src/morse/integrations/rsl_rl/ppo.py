@@ -4,7 +4,8 @@ The runner is rsl-rl's ``OnPolicyRunner``, unchanged; it resolves ``algorithm.cl
 :meth:`MorsePPO.construct_algorithm`. Per step, :meth:`process_env_step` reads the components
 ``extras["reward_terms"] [N, K]`` (:class:`~morse.integrations.rsl_rl.env.MorseVecEnv`), keeps them in its
 own ``[T, N, K]`` buffer and hands rsl-rl's storage the shaped reward ``w(s_t) . R_t``. Per iteration,
-:meth:`update` is rsl-rl's PPO update followed by the outer loop (:class:`~.outer.OuterLoop`).
+:meth:`update` is rsl-rl's PPO update followed by the outer loop
+(:class:`morse.trainer.outer_loop.OuterLoop`).
 
 Critics (``algorithm.morse.critic``):
 
@@ -25,6 +26,7 @@ from itertools import chain
 from typing import Any
 from warnings import warn
 
+import numpy as np
 import torch
 from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
@@ -39,7 +41,7 @@ from morse.integrations.rsl_rl.build import construct
 from morse.integrations.rsl_rl.config import MorseConfig
 from morse.integrations.rsl_rl.env import REWARD_TERMS_KEY
 from morse.integrations.rsl_rl.objectives import Rollout, RslObjectives
-from morse.integrations.rsl_rl.outer import OuterLoop
+from morse.integrations.rsl_rl.outer import make_outer_loop, outer_stats
 
 
 def _linears(module: nn.Module) -> list[nn.Linear]:
@@ -121,7 +123,7 @@ class MorsePPO(PPO):
         self._t = 0
         self._last: dict[str, torch.Tensor] = {}
         configured = getattr(env, "configured_weights", lambda: None)()
-        self.outer = OuterLoop(self.mcfg, self.names, obs_dim, dev, configured)
+        self.outer = make_outer_loop(self.mcfg, self.names, obs_dim, dev, configured)
         self.total_iterations = self.mcfg.total_iterations or total_iterations
         self.objectives = RslObjectives(
             self._raw_actor,
@@ -208,7 +210,8 @@ class MorsePPO(PPO):
         idx = dones.reshape(-1).nonzero().reshape(-1)
         if idx.numel():
             success = (comps[idx, 0] > 0).tolist()
-            self.outer.record_episodes(success, self.ep_sums[idx].tolist(), self.ep_start[idx].tolist())
+            self.outer.record_episodes(success, self.ep_start[idx].tolist())
+            self.outer.add_window(self.ep_sums[idx].tolist())
             self.ep_sums[idx] = 0.0
             self.ep_start[idx] = self.global_step + 1
         self.global_step += 1
@@ -270,7 +273,9 @@ class MorsePPO(PPO):
         if batch.fixed_rewards is not None:
             batch.fixed_rewards = batch.fixed_rewards.clone()
         losses = super().update()
-        stats = self.outer.after_update(self, self.objectives, batch, self.total_iterations)
+        left = 10**9 if self.total_iterations is None else self.total_iterations - self.outer.iteration - 1
+        step = self.outer.after_update(self, self.objectives, batch, left)
+        stats = outer_stats(self.outer, step, self.names)
         self._t = 0
         self.last_stats = stats
         nan = float("nan")
@@ -287,18 +292,17 @@ class MorsePPO(PPO):
 
     # ------------------------------------------------------------------------------ the outer loop's host
     def snapshot(self) -> dict[str, Any]:
-        return copy.deepcopy(
-            {
-                "actor": self._raw_actor.state_dict(),
-                "critic": self._raw_critic.state_dict(),
-                "optimizer": self.optimizer.state_dict(),
-                "learning_rate": self.learning_rate,
-                "head_norm": None if self.head_norm is None else self.head_norm.state_dict(),
-            }
-        )
+        policy = {
+            "actor": self._raw_actor.state_dict(),
+            "critic": self._raw_critic.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "learning_rate": self.learning_rate,
+            "head_norm": None if self.head_norm is None else self.head_norm.state_dict(),
+        }
+        return {"policy": copy.deepcopy(policy)}
 
     def restore(self, snap: dict[str, Any]) -> None:
-        snap = copy.deepcopy(snap)
+        snap = copy.deepcopy(snap["policy"])
         self._raw_actor.load_state_dict(snap["actor"])
         self._raw_critic.load_state_dict(snap["critic"])
         self.optimizer.load_state_dict(snap["optimizer"])
@@ -307,11 +311,13 @@ class MorsePPO(PPO):
             self.head_norm.load_state_dict(snap["head_norm"])
             self._refresh_head_stats()
 
-    def reset_policy(self, seed: int) -> None:
-        """A jump's reset: the actor's MLP re-drawn (seeded, the global RNG left as it was), its
+    def reset_policy(self, index: int) -> None:
+        """A jump's reset, the ``index``-th of the run: the actor's MLP re-drawn (seeded by the run's seed
+        and ``index``, the global RNG left as it was), its
         distribution parameters (e.g. std) back to their initial values, the critic's last layer re-drawn,
         a fresh optimiser at the initial learning rate. Observation and return statistics are kept."""
         actor = self._raw_actor
+        seed = int(np.random.SeedSequence([self.mcfg.seed, index]).generate_state(1)[0])
         with torch.random.fork_rng(devices=_rng_devices(self.device)):
             torch.manual_seed(seed)
             for m in _linears(actor.mlp):
