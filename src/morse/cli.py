@@ -1,16 +1,20 @@
-"""The ``morse`` command line: ``train``, ``experiment``, ``bench`` and ``demo``.
+"""The ``morse`` command line: ``train``, ``demo``, ``export``, ``plot``, ``experiment`` and ``bench``.
 
 Each subcommand lives in the module that owns it and exposes ``add_arguments(parser)`` and ``run(args)``;
-this file only wires them. User errors (bad specs, bad task definitions, invalid settings) end with a
-one-line ``error: ...`` naming the culprit and exit code 2, never a bare traceback.
+this file only wires them. A subcommand's module is imported (and its arguments added) only when that
+subcommand is parsed, so ``morse --help`` and ``morse train --help`` answer without loading torch. User
+errors (bad specs, bad task definitions, invalid settings) end with a one-line ``error: ...`` naming the
+culprit and exit code 2, never a bare traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 # (command, sub-command or None, "module" or "module:name", help). A module exposes add_arguments / run;
 # with ":name" it exposes add_<name>_arguments / run_<name> (one module owning two commands).
@@ -18,6 +22,7 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ("train", None, "morse.trainer.cli", "train a policy and learn its reward weights"),
     ("demo", None, "morse.trainer.demo", "MORSE on the default task, with a plot of the run"),
     ("export", None, "morse.trainer.export", "a run's reward weights as a file for stage 2 (ShapedReward)"),
+    ("plot", None, "morse.trainer.plot", "a run's success, weights and term curves as a PNG"),
     (
         "experiment",
         "cartpole",
@@ -69,6 +74,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ),
     (
         "bench",
+        "estimators",
+        "morse.benchmarks.estimators",
+        "implicit-function hypergradient vs the meta-gradient through k unrolled inner steps",
+    ),
+    (
+        "bench",
         "vec-throughput",
         "morse.benchmarks.vec_throughput",
         "env steps/s of a vectorised task's VecEnv (physics and terms, no learner)",
@@ -78,27 +89,63 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
 ]
 
 
+class _CommandParser(argparse.ArgumentParser):
+    """A subcommand's parser that imports its module and adds the module's arguments on first use.
+
+    Args:
+        target: ``"module"`` or ``"module:name"`` (see :data:`_COMMANDS`); None for a parser that only
+            groups sub-commands (``experiment``, ``bench``).
+    """
+
+    def __init__(self, *args: Any, target: str | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._target = target
+
+    def _load(self) -> None:
+        if self._target is None:
+            return
+        module, _, name = self._target.partition(":")
+        self._target = None
+        mod = importlib.import_module(module)
+        getattr(mod, f"add_{name}_arguments" if name else "add_arguments")(self)
+        self.set_defaults(_run=getattr(mod, f"run_{name}" if name else "run"))
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        self._load()
+        return super().parse_known_args(args, namespace)
+
+    def format_usage(self) -> str:
+        self._load()
+        return super().format_usage()
+
+    def format_help(self) -> str:
+        self._load()
+        return super().format_help()
+
+
+def _available(module: str) -> bool:
+    """Whether ``module`` is part of this build, found without importing it."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The ``morse`` parser; each subcommand's module is imported when that subcommand is parsed."""
     parser = argparse.ArgumentParser(prog="morse", description="Automatic reward shaping with MORSE.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_CommandParser)
     groups: dict[str, argparse._SubParsersAction] = {}
     for cmd, subcmd, target, help_ in _COMMANDS:
-        module, _, name = target.partition(":")
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name == module:
-                continue  # a command whose module is not part of this build
-            raise
+        if not _available(target.partition(":")[0]):
+            continue  # a command whose module is not part of this build
         if subcmd is None:
-            p = sub.add_parser(cmd, help=help_, description=help_)
+            sub.add_parser(cmd, help=help_, description=help_, target=target)
         else:
             if cmd not in groups:
                 group = sub.add_parser(cmd, help=f"{cmd} commands")
                 groups[cmd] = group.add_subparsers(dest="subcommand", required=True)
-            p = groups[cmd].add_parser(subcmd, help=help_, description=help_)
-        getattr(mod, f"add_{name}_arguments" if name else "add_arguments")(p)
-        p.set_defaults(_run=getattr(mod, f"run_{name}" if name else "run"))
+            groups[cmd].add_parser(subcmd, help=help_, description=help_, target=target)
     return parser
 
 

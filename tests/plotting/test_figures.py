@@ -83,6 +83,22 @@ def test_training_plot_png(tmp_path):
     assert_png(out, 770, 605)
 
 
+def test_training_plot_with_terms_has_a_third_panel_and_tolerates_missing_names(tmp_path):
+    history = [
+        {"env_steps": 100 * i, "success_rate": None, "perf": i / 10, "event": "return" if i == 5 else None,
+         "weights": {"task": 0.1 * i} | ({"ctrl": -0.1} if i > 3 else {}),
+         "terms": {"ctrl": -float(i)} if i else {}}
+        for i in range(10)
+    ]  # fmt: skip
+    assert_png(plot_run(history, tmp_path / "run.png"), 770, 880)
+
+
+def test_training_plot_of_no_rows_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="plot_run: no metrics rows to plot"):
+        plot_run([], tmp_path / "run.png")
+    assert not list(tmp_path.iterdir())
+
+
 def test_a_figure_that_fails_to_render_leaves_the_old_file_and_is_closed(tmp_path):
     path = tmp_path / "fig.png"
     path.write_bytes(b"previous figure")

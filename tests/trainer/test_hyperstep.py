@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from tests.bandit import bandit_task
 
+from morse.trainer.api import run_training
 from morse.trainer.config import TrainConfig
 from morse.trainer.hyperstep import hyper_step, signal_gate
 from morse.trainer.trainer import Trainer
@@ -20,9 +22,9 @@ def test_signal_gate_is_shut_for_noise_and_open_for_agreement():
     assert signal_gate(noise, 0.0) == 1.0  # gate disabled
 
 
-def _trainer_and_batch(success: bool):
+def _trainer_and_batch(success: bool, **overrides):
     task = bandit_task(success=lambda ep: success)
-    tr = Trainer(TrainConfig(task="bandit", method="gradient", total_steps=640, seed=0), task)
+    tr = Trainer(TrainConfig(task="bandit", method="gradient", total_steps=640, seed=0, **overrides), task)
     batch, _ = tr.runner.collect(tr.learner.act, tr.cfg.n_steps, 0, tr.learner.transform_obs)
     tr.learner.prepare(batch)
     return tr, batch
@@ -46,3 +48,45 @@ def test_a_full_signal_step_moves_each_weight_by_lr_coef_rms_and_recomputes_betw
     k = len(before)
     bound = tr.cfg.lr_coef * (k**0.5) * step.updates + 1e-6
     assert 0 < float((moved**2).sum() ** 0.5) <= bound
+
+
+def test_the_unroll_estimator_takes_steps_of_the_same_size_in_its_own_direction():
+    """``hyper_estimator="unroll"``: the same gate, step size and box, with dJ/dW through unrolled steps."""
+    steps = {}
+    for est in ("implicit", "unroll"):
+        tr, batch = _trainer_and_batch(success=True, hyper_estimator=est, unroll_steps=2)
+        before = tr.weights.constant()
+        steps[est] = hyper_step(tr.learner, tr.weights, tr.weight_opt, tr.cfg, batch)
+        moved = tr.weights.constant() - before
+        assert not steps[est].skipped and steps[est].updates >= 1 and steps[est].norm > 0
+        bound = tr.cfg.lr_coef * (len(before) ** 0.5) * steps[est].updates + 1e-6
+        assert 0 < float((moved**2).sum() ** 0.5) <= bound
+    assert steps["unroll"].norm != steps["implicit"].norm
+
+
+def test_invalid_estimator_settings_name_the_field():
+    with pytest.raises(ValueError, match=r"unknown hyper_estimator 'maml'; valid: implicit, unroll"):
+        TrainConfig(hyper_estimator="maml")
+    with pytest.raises(ValueError, match=r"unroll_steps must be >= 1, got 0"):
+        TrainConfig(unroll_steps=0)
+    with pytest.raises(ValueError, match=r"unroll_lr must be > 0, got -0\.1"):
+        TrainConfig(unroll_lr=-0.1)
+
+
+def test_a_run_with_the_unroll_estimator_takes_weight_steps_and_resumes_exactly(tmp_path):
+    task = bandit_task()
+    kw = dict(task="bandit", method="gradient", total_steps=64 * 30, seed=5, n_envs=8, n_steps=8)
+    cfg = TrainConfig(
+        **kw, checkpoint_every=3, hyper_estimator="unroll", unroll_steps=2, learner={"lr": 0.01}
+    )
+    full = run_training(cfg, tmp_path / "full", task=task, progress=False)
+    run_training(cfg, tmp_path / "cut", task=task, progress=False, stop_after_epochs=13)
+    resumed = run_training(cfg, tmp_path / "cut", task=task, resume=True, progress=False)
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("epoch_s", "outer_s")} for r in rows]  # noqa: E731
+    assert strip(resumed.history) == strip(full.history)
+    assert resumed.weights == full.weights and resumed.success_rate == full.success_rate
+    assert full.history[-1]["weight_updates"] > 0 and full.history[-1]["neumann_skips"] == 0
+    implicit = run_training(
+        TrainConfig(**kw, learner={"lr": 0.01}), tmp_path / "implicit", task=task, progress=False
+    )
+    assert implicit.weights != full.weights  # the option reaches the trainer's weight step

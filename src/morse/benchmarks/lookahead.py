@@ -51,8 +51,11 @@ def _objectives(tr: Trainer, batch: Any) -> tuple[Any, Any, Any, list[str], list
     return inner, outer, kl, names, theta
 
 
-def estimate(tr: Trainer, batch: Any, curvature: str) -> tuple[torch.Tensor | None, bool]:
-    """``dJ/dc`` [K] of the constant weights with ``curvature`` (None when skipped) and the skip flag."""
+def estimate(
+    tr: Trainer, batch: Any, curvature: str, reduce: bool = True
+) -> tuple[torch.Tensor | None, bool]:
+    """``dJ/dc`` [K] of the constant weights with ``curvature`` (None when skipped) and the skip flag;
+    ``reduce=False``: ``dJ/dW`` [T + 1, N, K] at those weights (``dJ/dc`` is its sum over steps and envs)."""
     inner, outer, kl, _, theta = _objectives(tr, batch)
     c = torch.as_tensor(tr.weights.constant(), dtype=torch.float32)
     w = c.expand(batch.n_steps + 1, batch.n_envs, len(c)).detach().requires_grad_(True)
@@ -63,7 +66,7 @@ def estimate(tr: Trainer, batch: Any, curvature: str) -> tuple[torch.Tensor | No
     if sol.skipped:
         return None, True
     (u,) = mixed_vjp(inner, theta, [w], sol.v)
-    return u.sum((0, 1)), False
+    return (u.sum((0, 1)) if reduce else u), False
 
 
 def lookahead(tr: Trainer, batch: Any, eps: float) -> torch.Tensor:

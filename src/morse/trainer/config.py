@@ -6,11 +6,6 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-import torch
-
-from morse.inner.stepper import check_stepping
-from morse.outer.hypergrad import CURVATURES
-
 METHODS = (
     "constant",
     "gradient",
@@ -25,6 +20,9 @@ METHODS = (
     "oracle",
 )
 ALGOS = ("reinforce", "ppo")
+#: Estimators of the weight step's ``dJ/dW``: the implicit function (ours, Sec. 3.2) or the meta-gradient
+#: through unrolled inner steps (:mod:`morse.outer.metagrad`).
+HYPER_ESTIMATORS = ("implicit", "unroll")
 
 
 @dataclass(frozen=True)
@@ -101,6 +99,16 @@ class TrainConfig:
         cg_iters: Conjugate-gradient iterations (``fisher`` / ``hessian``).
         neumann_steps: K of the Neumann series (App. A.2: 5).
         neumann_lr: alpha of the Neumann series, relative to ``1 / rho(A)``.
+        hyper_estimator: How the weight step estimates ``dJ/dW`` (:data:`HYPER_ESTIMATORS`): ``implicit`` (the
+            implicit function with the ``curvature`` above; Sec. 3.2) or ``unroll`` (the meta-gradient of
+            ``J`` through ``unroll_steps`` differentiable gradient-ascent steps on ``G``,
+            :func:`morse.outer.metagrad.unrolled_hypergradient`; the alternative of the paper's appendix,
+            Hu et al. 2020). ``unroll`` ignores the curvature settings.
+        unroll_steps: k, the inner steps ``unroll`` differentiates through (k = 1: Hu et al.'s one-step
+            meta-gradient).
+        unroll_lr: Step of each unrolled inner step as the RMS change per actor parameter (the step size is
+            ``unroll_lr * sqrt(P) / ||dG/dtheta||`` at the current policy, held over the k steps): the
+            per-coordinate size of one Adam step of the PPO learner (``PPOConfig.lr``, App. A.2: 3e-4).
         lr_coef: Step of the constant weights c per weight update (App. A.2: 0.0025), as the RMS change per
             component of a step taken at full signal.
         lr_net: Learning rate of delta_psi relative to ``lr_coef``'s normalisation (App. A.2: 0.0005).
@@ -167,6 +175,9 @@ class TrainConfig:
     cg_iters: int = 10
     neumann_steps: int = 5
     neumann_lr: float = 1.0
+    hyper_estimator: str = "implicit"
+    unroll_steps: int = 5
+    unroll_lr: float = 3e-4
     lr_coef: float = 0.0025
     lr_net: float = 0.0005
     min_weight_updates: int = 3
@@ -191,6 +202,12 @@ class TrainConfig:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
+        # Here, not at the top: ``morse train --help`` builds its parser from this module without torch.
+        import torch
+
+        from morse.inner.stepper import check_stepping
+        from morse.outer.hypergrad import CURVATURES
+
         method_spec(self.method)
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; valid choices: {', '.join(ALGOS)}")
@@ -204,6 +221,7 @@ class TrainConfig:
             "perf_episodes",
             "max_weight_updates",
             "cg_iters",
+            "unroll_steps",
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -220,6 +238,12 @@ class TrainConfig:
                 f"curvature_damping must be > 0 for curvature={self.curvature!r} (>= 0 otherwise), "
                 f"got {self.curvature_damping}"
             )
+        if self.hyper_estimator not in HYPER_ESTIMATORS:
+            raise ValueError(
+                f"unknown hyper_estimator {self.hyper_estimator!r}; valid: {', '.join(HYPER_ESTIMATORS)}"
+            )
+        if not float(self.unroll_lr) > 0:
+            raise ValueError(f"unroll_lr must be > 0, got {self.unroll_lr}")
         if self.hyper_signal_z != 0 and self.hyper_signal_z <= 1:
             raise ValueError(f"hyper_signal_z must be 0 (no gate) or > 1, got {self.hyper_signal_z}")
         check_stepping(self.env_workers, self.env_backend)

@@ -6,6 +6,10 @@ once per outer step; ``G`` depends on phi only through the weights tensor ``W = 
 weights (:func:`~morse.outer.hypergrad.mixed_vjp` with ``W`` as the outer variable; ``G`` is not linear in
 ``W`` once advantages are normalised, so ``U`` is recomputed) and back-propagates it through the weights
 network: ``dJ/dphi = U . dW/dphi``.
+
+With ``cfg.hyper_estimator = "unroll"`` each update takes ``U = dJ(theta_k)/dW`` through ``cfg.unroll_steps``
+differentiable inner steps instead (:func:`~morse.outer.metagrad.unrolled_hypergradient`, recomputed at the
+updated weights as ``U`` is); the gate, the step scaling and the projection are the same.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import numpy as np
 import torch
 
 from morse.outer.hypergrad import mixed_vjp, solve_inverse
+from morse.outer.metagrad import unrolled_hypergradient
 from morse.weights.weights import RewardWeights
 
 
@@ -66,7 +71,9 @@ def hyper_step(
     same units (``weight_opt`` is plain SGD with those learning rates). No step is taken when no episode
     of the batch succeeded (``R_task`` is 0 everywhere: no task signal) or the gate is shut; the updates
     stop after ``min_weight_updates`` while the gate is partly open, after ``max_weight_updates`` at full
-    signal.
+    signal. With ``cfg.hyper_estimator = "unroll"`` there is no solve: each update unrolls
+    ``cfg.unroll_steps`` inner steps (its ``norm`` is then on the scale of the unrolled step size, not
+    comparable with the implicit one's).
 
     Args:
         learner: The inner learner (:class:`morse.inner.base.Learner`), after its update on ``batch``.
@@ -91,25 +98,39 @@ def hyper_step(
     def kl(th: list[torch.Tensor]) -> torch.Tensor:
         return learner.policy_kl(dict(zip(names, th, strict=True)), batch)
 
-    series = cfg.curvature in ("neumann", "identity")
-    sol = solve_inverse(
-        inner,
-        outer,
-        theta,
-        [weights(w_obs).detach().requires_grad_(True)],
-        curvature=cfg.curvature,
-        kl=kl,
-        damping=cfg.curvature_damping,
-        iters=cfg.neumann_steps if series else cfg.cg_iters,
-        neumann_lr=cfg.neumann_lr,
-    )
-    if sol.skipped:
-        return HyperStep(skipped=True)
+    if cfg.hyper_estimator == "unroll":
+
+        def dj_dw_at(w: torch.Tensor) -> torch.Tensor | None:
+            """``dJ(theta_k)/dW [T + 1, N, K]`` at ``w``; None when it was not finite."""
+            mg = unrolled_hypergradient(inner, outer, theta, [w], cfg.unroll_steps, cfg.unroll_lr)
+            return None if mg.skipped else mg.grads[0]
+
+    else:
+        series = cfg.curvature in ("neumann", "identity")
+        sol = solve_inverse(
+            inner,
+            outer,
+            theta,
+            [weights(w_obs).detach().requires_grad_(True)],
+            curvature=cfg.curvature,
+            kl=kl,
+            damping=cfg.curvature_damping,
+            iters=cfg.neumann_steps if series else cfg.cg_iters,
+            neumann_lr=cfg.neumann_lr,
+        )
+        if sol.skipped:
+            return HyperStep(skipped=True)
+
+        def dj_dw_at(w: torch.Tensor) -> torch.Tensor | None:
+            """``U = d/dW [v . dG/dtheta] [T + 1, N, K]`` at ``w``, ``v`` held fixed."""
+            (u,) = mixed_vjp(inner, theta, [w], sol.v)
+            return u
+
     out = HyperStep()
     for it in range(cfg.max_weight_updates):
         w = weights(w_obs)
-        (dj_dw,) = mixed_vjp(inner, theta, [w.detach().requires_grad_(True)], sol.v)
-        if not torch.isfinite(dj_dw).all():
+        dj_dw = dj_dw_at(w.detach().requires_grad_(True))
+        if dj_dw is None or not torch.isfinite(dj_dw).all():
             out.skipped = it == 0
             break
         grads = torch.autograd.grad(w, phi, grad_outputs=dj_dw, allow_unused=True)

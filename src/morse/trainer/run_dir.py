@@ -16,8 +16,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from morse.utils.io import atomic_write_bytes, atomic_write_json, read_json
 
 #: Keys of ``config.json`` (and ``summary.json``) that record which code made the run, not what it does.
@@ -73,6 +71,8 @@ class RunDir:
         atomic_write_bytes(self.metrics_file, "".join(json.dumps(r) + "\n" for r in rows).encode())
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
+        import torch  # here, not at the top: reading a run's metrics (``morse plot``) needs no torch
+
         buf = io.BytesIO()
         torch.save(state, buf)
         atomic_write_bytes(self.checkpoint_file, buf.getvalue())
@@ -80,6 +80,8 @@ class RunDir:
     def load_checkpoint(self) -> dict[str, Any] | None:
         if not self.checkpoint_file.is_file():
             return None
+        import torch
+
         try:
             return torch.load(self.checkpoint_file, weights_only=False)
         except Exception as exc:
