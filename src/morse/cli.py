@@ -14,6 +14,7 @@ import importlib
 import importlib.util
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 # (command, sub-command or None, "module" or "module:name", help). A module exposes add_arguments / run;
@@ -149,13 +150,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The file that marks a run directory made by ``morse train --algo rsl-rl``
+#: (``morse.integrations.rsl_rl.train.RUNNER_FILE``; not imported here: it needs rsl-rl).
+_RSL_RL_RUN_FILE = "rsl_rl.json"
+
+
+def _runner(args: argparse.Namespace) -> Any:
+    """What carries out the parsed command: its module's ``run``, except ``morse train --algo rsl-rl``
+    (and ``--resume`` of such a run), which rsl-rl's OnPolicyRunner trains (``morse.integrations.rsl_rl``)."""
+    if args.command == "train" and (
+        args.algo == "rsl-rl" or (args.resume and (Path(args.resume) / _RSL_RL_RUN_FILE).is_file())
+    ):
+        from morse.integrations.rsl_rl.train import run
+
+        return run
+    return args._run
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``morse`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     args.argv = argv  # what results files record as their "command" (morse.utils.io.command_line)
     try:
-        return int(args._run(args) or 0)
+        return int(_runner(args)(args) or 0)
     except (ValueError, FileNotFoundError, ImportError) as exc:
         msg = exc
         print(f"error: {msg}", file=sys.stderr)

@@ -23,6 +23,22 @@ def _config(cls: type, task_defaults: dict[str, Any], overrides: dict[str, Any],
     return cls(**kw)
 
 
+def learner_config(algo: str, task: Task, overrides: dict[str, Any]) -> Any:
+    """The ``algo`` learner's config: the task's ``<algo>_config`` defaults, then ``overrides``.
+
+    Raises:
+        ValueError: An unknown algo or setting (the message lists the valid ones).
+    """
+    defaults = dict(task.defaults.get(f"{algo}_config", {}))
+    if algo == "reinforce":
+        return _config(ReinforceConfig, defaults, overrides, algo)
+    if algo == "ppo":
+        from morse.inner.ppo import PPOConfig
+
+        return _config(PPOConfig, defaults, overrides, algo)
+    raise ValueError(f"unknown algo {algo!r}; valid choices: reinforce, ppo")
+
+
 def make_learner(
     algo: str,
     obs_dim: int,
@@ -34,13 +50,9 @@ def make_learner(
     device: str = "cpu",
 ) -> Any:
     """A learner implementing :class:`morse.inner.base.Learner`, its networks on ``device``."""
-    defaults = dict(task.defaults.get(f"{algo}_config", {}))
+    cfg = learner_config(algo, task, overrides)
     if algo == "reinforce":
-        cfg = _config(ReinforceConfig, defaults, overrides, algo)
         return Reinforce(obs_dim, action_space, k, cfg, device=device)
-    if algo == "ppo":
-        from morse.inner.ppo import PPO, PPOConfig
+    from morse.inner.ppo import PPO
 
-        cfg = _config(PPOConfig, defaults, overrides, algo)
-        return PPO(obs_dim, action_space, k, cfg, seed=seed, device=device)
-    raise ValueError(f"unknown algo {algo!r}; valid choices: reinforce, ppo")
+    return PPO(obs_dim, action_space, k, cfg, seed=seed, device=device)
