@@ -143,3 +143,16 @@ def test_without_task_is_the_hopper_command(tmp_path, capsys):
     assert "without --task, --seeds is one count" in capsys.readouterr().err
     assert main(["bench", "ppo-vs-sb3", "--eval-episodes", "5", "--out", str(tmp_path / "x.json")]) == 2
     assert "--eval-episodes needs --task" in capsys.readouterr().err
+
+
+def test_rsl_rl_is_a_third_reference_on_the_same_episodes(tmp_path):
+    pytest.importorskip("rsl_rl")
+    out = tmp_path / "parity"
+    args = ["bench", "ppo-vs-sb3", "--task", "pendulum-mo", *TINY, "batch_size=128", "n_epochs=1"]
+    args += ["--out", str(out), "--runs-dir", str(tmp_path / "runs"), "--impls", "morse_ppo", "rsl_rl_ppo"]
+    assert main(args) == 0
+    (entry,) = json.loads((out / "results.json").read_text())["tasks"]
+    assert "sb3_ppo" not in entry and "success_ratio" not in entry
+    (run,) = entry["rsl_rl_ppo"]["runs"]
+    assert run["episodes"] == 2 and run["env_steps"] == 1024 and run["code_hash"]
+    assert "paired_success_diff_rsl_rl" in entry and "success_ratio_rsl_rl" in entry

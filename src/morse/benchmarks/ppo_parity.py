@@ -7,6 +7,9 @@ trains, per task and seed,
   :func:`morse.trainer.api.run_training`, episodes persisting across rollouts (as SB3's do);
 * ``sb3_ppo``: SB3 PPO (:func:`morse.benchmarks.ppo_reference.sb3_ppo`) on
   :class:`morse.integrations.gymnasium.ShapedReward` of the same task and weights, i.e. the same reward;
+* ``rsl_rl_ppo`` (``--impls``; the ``rsl-rl`` extra): rsl-rl's own PPO in its ``OnPolicyRunner``
+  (:func:`morse.integrations.rsl_rl.train.train_rsl_rl`, ``method="oracle"``, the same layout; its actor is
+  rsl-rl's: ELU, one std for all action dimensions);
 
 with the same layout on both sides (``n_envs``, ``n_steps``, minibatch, epochs, lr, gamma, GAE lambda,
 clipping, observation normalisation, 64x64 tanh actor and critic, orthogonal init; taken from the task's
@@ -58,7 +61,9 @@ from morse.utils.io import atomic_write_json, command_line, read_json
 from morse.utils.procs import imap_processes
 from morse.utils.stats import summarize
 
-IMPLS = ("morse_ppo", "sb3_ppo")
+IMPLS = ("morse_ppo", "sb3_ppo", "rsl_rl_ppo")
+#: What runs without ``--impls`` (rsl-rl is an extra of its own, not in ``all``).
+DEFAULT_IMPLS = ("morse_ppo", "sb3_ppo")
 #: Keys of a task entry that must match for its stored runs to be reused.
 _MATCH = ("steps", "layout", "weights", "eval_episodes")
 
@@ -193,6 +198,38 @@ def _run_sb3(task: Task, layout: dict[str, Any], steps: int, seed: int, cfg: dic
     return {**ev, "env_steps": int(model.num_timesteps), "wall_s": wall}
 
 
+def _run_rsl_rl(
+    task: Task, name: str, kwargs: dict[str, Any], layout: dict[str, Any], steps: int, seed: int, cfg: dict
+) -> dict[str, Any]:
+    from morse.trainer.config import TrainConfig
+    from morse.utils.optional import require
+
+    require("rsl_rl", "rsl-rl", "The rsl-rl side of the parity benchmark")
+    from morse.integrations.rsl_rl.train import load_policy, train_rsl_rl
+
+    run_dir = Path(cfg["runs_dir"]) / f"{task.name}_rsl_rl_ppo_s{seed}"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)  # an interrupted run restarts: results are those of uninterrupted runs
+    config = TrainConfig(
+        task=name,
+        task_kwargs=kwargs,
+        method="oracle",
+        algo="ppo",
+        total_steps=steps,
+        seed=seed,
+        n_envs=layout["n_envs"],
+        n_steps=layout["n_steps"],
+        eval_episodes=0,
+        checkpoint_every=10**6,
+        learner={k: layout[k] for k in SHARED_PPO},
+    )
+    t0 = time.perf_counter()
+    summary = train_rsl_rl(config, run_dir, task)
+    wall = time.perf_counter() - t0
+    ev = evaluate(task, cfg["weights"], load_policy(run_dir, task), cfg["eval_episodes"], seed)
+    return {**ev, "env_steps": summary["env_steps"], "wall_s": wall, "run_dir": str(run_dir)}
+
+
 def _job(job: tuple[str, str, int, int, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     """One ``(task spec, impl, seed)`` run, in its own process; returns its row."""
     import torch
@@ -202,6 +239,8 @@ def _job(job: tuple[str, str, int, int, dict[str, Any], dict[str, Any]]) -> dict
     task, name, kwargs = resolve_task(spec)
     if impl == "morse_ppo":
         res = _run_morse(task, name, kwargs, layout, steps, seed, cfg)
+    elif impl == "rsl_rl_ppo":
+        res = _run_rsl_rl(task, name, kwargs, layout, steps, seed, cfg)
     else:
         res = _run_sb3(task, layout, steps, seed, cfg)
     return {"task": spec, "impl": impl, "seed": seed, **res, **provenance.current()}
@@ -223,14 +262,16 @@ def _entry(spec: str, meta: dict[str, Any], runs: dict[str, list[dict[str, Any]]
     for impl in IMPLS:
         if runs.get(impl):
             entry[impl] = _impl_summary(runs[impl])
-    if "morse_ppo" in entry and "sb3_ppo" in entry:
-        ours, ref = entry["morse_ppo"]["success"]["mean"], entry["sb3_ppo"]["success"]["mean"]
-        entry["success_ratio"] = ours / ref if ref > 0 else None
-        common = sorted(set(entry["morse_ppo"]["seeds"]) & set(entry["sb3_ppo"]["seeds"]))
+    for ref, suffix in (("sb3_ppo", ""), ("rsl_rl_ppo", "_rsl_rl")):
+        if "morse_ppo" not in entry or ref not in entry:
+            continue
+        ours, theirs = entry["morse_ppo"]["success"]["mean"], entry[ref]["success"]["mean"]
+        entry[f"success_ratio{suffix}"] = ours / theirs if theirs > 0 else None
+        common = sorted(set(entry["morse_ppo"]["seeds"]) & set(entry[ref]["seeds"]))
         if common:
-            by = {impl: {r["seed"]: r for r in entry[impl]["runs"]} for impl in IMPLS}
-            diff = [by["morse_ppo"][s]["success"] - by["sb3_ppo"][s]["success"] for s in common]
-            entry["paired_success_diff"] = {**summarize(diff), "seeds": common}
+            by = {impl: {r["seed"]: r for r in entry[impl]["runs"]} for impl in ("morse_ppo", ref)}
+            diff = [by["morse_ppo"][s]["success"] - by[ref][s]["success"] for s in common]
+            entry[f"paired_success_diff{suffix}"] = {**summarize(diff), "seeds": common}
     return entry
 
 
@@ -261,7 +302,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --task: seed values (default 0 1 2); without: one count N, seeds 0..N-1 (default 3)",
     )
     p.add_argument(
-        "--impls", nargs="+", choices=IMPLS, default=list(IMPLS), help="with --task: which PPOs to run"
+        "--impls",
+        nargs="+",
+        choices=IMPLS,
+        default=list(DEFAULT_IMPLS),
+        help="with --task: which PPOs to run (rsl_rl_ppo needs the rsl-rl extra)",
     )
     p.add_argument(
         "--eval-episodes", type=int, default=None, help="with --task: deterministic eval episodes (100)"
@@ -308,7 +353,7 @@ def _run_hopper(args: argparse.Namespace) -> int:
         )
         if value is not None
     ]
-    if only_parity or list(args.impls) != list(IMPLS):
+    if only_parity or list(args.impls) != list(DEFAULT_IMPLS):
         raise ValueError(f"{', '.join(only_parity) or '--impls'} needs --task (the parity benchmark)")
     if args.seeds is not None and len(args.seeds) != 1:
         raise ValueError(

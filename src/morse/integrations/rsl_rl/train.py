@@ -22,6 +22,8 @@ import json
 import math
 import os
 import time
+import warnings
+from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -40,7 +42,7 @@ from morse.trainer.config import TrainConfig
 from morse.trainer.learners import learner_config
 from morse.trainer.run_dir import RunDir
 from morse.utils import provenance
-from morse.utils.io import atomic_write_json
+from morse.utils.io import atomic_write_json, read_json
 
 #: The rsl-rl runner config of the run (marks an rsl-rl run directory).
 RUNNER_FILE = "rsl_rl.json"
@@ -183,6 +185,13 @@ def _open(
         with _quiet(run):
             runner.load(str(checkpoint))
         done = runner.alg.outer.iteration
+        if state.get("morse_state_dict", {}).get("env") is None:
+            warnings.warn(
+                f"task {cfg.task!r}: the envs' mid-episode state could not be saved; the episodes in "
+                f"progress at iteration {done} restart from fresh resets",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         history = [r for r in run.read_metrics() if r["epoch"] < done]
         run.write_metrics(history)
         return history
@@ -252,18 +261,48 @@ def _finish(
     return summary
 
 
-@torch.no_grad()
-def evaluate(task: Task, runner: OnPolicyRunner, cfg: TrainConfig) -> float:
-    """Success of rsl-rl's deterministic policy (the Gaussian's mean) on ``cfg.eval_episodes`` fresh
-    episodes, one per env slot per round (:meth:`morse.inner.runner.TaskRunner.evaluation_episodes`)."""
-    policy = runner.get_inference_policy(cfg.device)
+def policy_act(runner: OnPolicyRunner, device: str = "cpu") -> Callable[[torch.Tensor], torch.Tensor]:
+    """rsl-rl's deterministic policy (the Gaussian's mean, observation normalisation frozen) as
+    ``obs [m, D] -> actions [m, A]``, the form :meth:`morse.inner.runner.TaskRunner.evaluation_episodes`
+    takes."""
+    policy = runner.get_inference_policy(device)
 
+    @torch.no_grad()
     def act(obs: torch.Tensor) -> torch.Tensor:
         return policy(TensorDict({"policy": obs}, batch_size=[obs.shape[0]]))
 
+    return act
+
+
+def load_policy(
+    run_dir: str | Path, task: Task | None = None, device: str = "cpu"
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The deterministic policy of an ``--algo rsl-rl`` run directory's checkpoint (:func:`policy_act`).
+
+    Raises:
+        FileNotFoundError: ``run_dir`` is not an rsl-rl run directory, or has no checkpoint yet.
+    """
+    run = RunDir(run_dir)
+    if not is_rsl_rl_run(run.path) or not (run.path / CHECKPOINT).is_file():
+        raise FileNotFoundError(f"{run.path}: no {RUNNER_FILE} and {CHECKPOINT} (not an --algo rsl-rl run?)")
+    cfg = TrainConfig.from_dict(run.read_config())
+    task = task if task is not None else make_task(cfg.task, **cfg.task_kwargs)
+    env = TaskVecEnv(task, cfg.n_envs, cfg.seed, device)
+    try:
+        with _quiet(run):
+            runner = OnPolicyRunner(env, read_json(run.path / RUNNER_FILE), None, device=device)
+            runner.load(str(run.path / CHECKPOINT))
+    finally:
+        env.close()
+    return policy_act(runner, device)
+
+
+def evaluate(task: Task, runner: OnPolicyRunner, cfg: TrainConfig) -> float:
+    """Success of rsl-rl's deterministic policy on ``cfg.eval_episodes`` fresh episodes, one per env slot
+    per round (:meth:`morse.inner.runner.TaskRunner.evaluation_episodes`)."""
     evaluator = TaskRunner(task, min(cfg.n_envs, cfg.eval_episodes), cfg.seed, device=cfg.device)
     try:
-        return evaluator.evaluate(act, cfg.eval_episodes, cfg.seed)
+        return evaluator.evaluate(policy_act(runner, cfg.device), cfg.eval_episodes, cfg.seed)
     finally:
         evaluator.close()
         runner.alg.train_mode()
