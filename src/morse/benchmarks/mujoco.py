@@ -100,6 +100,14 @@ def add_arguments(
 def add_isaac_arguments(p: argparse.ArgumentParser) -> None:
     """``morse experiment isaac``: the same comparison on the Isaac-half tasks (vectorised)."""
     add_arguments(p, ISAAC_ENVS, "results/isaac_headline")
+    p.add_argument(
+        "--calibration-seeds",
+        type=int,
+        nargs="+",
+        default=[100, 101, 102],
+        help="with --calibrate: the Oracle's training seeds (held out from the reported 0-7); the criteria "
+        "come from their final policies pooled",
+    )
 
 
 def run_isaac(args: argparse.Namespace) -> int:

@@ -5,11 +5,12 @@ for ``--calibration-steps``, keeping its policy every ``--calibration-every`` st
 policy deterministically (mean action) on fresh episodes. The paper's criteria for its Quadcopter
 (``tab:definition``) bound the distance to the goal, the linear and the angular velocity; here they are,
 per episode: survival to the time limit and the integrals ``sum |p - p*| dt``, ``sum |v_b|^2 dt`` and
-``sum |w_b|^2 dt`` (the last two the negated sums of the two velocity terms). Each limit is set
-at the 95th percentile of the final policy's surviving episodes (rounded up to two significant digits),
-so that the Oracle passes all of them together in about 85-90 % of its episodes (>= 80 % is the issue's
-floor); the env steps to 80 % success of the kept policies under the final criteria set the experiment's
-budget.
+``sum |w_b|^2 dt`` (the last two the negated sums of the two velocity terms). The Oracle is trained on
+each of ``--calibration-seeds`` (held-out seeds, 100-102 by default: the experiments report 0-7), and
+each limit is set at the 95th percentile of the pooled surviving episodes of the seeds' final policies
+(rounded up to two significant digits), so that the Oracle passes all of them together in about 85-90 %
+of its episodes (>= 80 % is the issue's floor) whichever seed trained it; the env steps to 80 % success
+of each seed's kept policies under those criteria set the experiment's budget.
 """
 
 from __future__ import annotations
@@ -80,8 +81,9 @@ def success(stats: np.ndarray, crit: dict[str, float]) -> float:
     return float(np.mean(ok))
 
 
-def calibrate_one(steps: int, every: int, seed: int, run_root: str) -> dict[str, Any]:
-    """Train (or reuse) the Oracle, evaluate its kept policies; the calibration.json entry."""
+def oracle_curve(steps: int, every: int, seed: int, run_root: str) -> list[tuple[int, np.ndarray]]:
+    """Train (or reuse) the Oracle of ``seed`` and evaluate its kept policies: ``[(env steps, stats)]``
+    (:func:`rollout_stats`; :data:`FINAL_EPISODES` for the last policy, :data:`CURVE_EPISODES` before)."""
     import torch
 
     from morse.envs.quadcopter import quadcopter_task
@@ -99,43 +101,73 @@ def calibrate_one(steps: int, every: int, seed: int, run_root: str) -> dict[str,
         n = FINAL_EPISODES if i == len(kept) - 1 else CURVE_EPISODES
         curve.append((at, rollout_stats(trainer.learner, n, 20_000 + seed)))
     trainer.runner.close()
-    final = curve[-1][1]
-    crit = criteria(final)
-    succ_curve = [{"steps": s, "success": success(st, crit)} for s, st in curve]
+    return curve
 
-    def spread(x: np.ndarray) -> dict[str, float]:
-        return {"min": float(x.min()), "mean": float(x.mean()), "max": float(x.max())}
 
-    surv = final[:, 0] > 0
+def _spread(x: np.ndarray) -> dict[str, float] | None:
+    return {"min": float(x.min()), "mean": float(x.mean()), "max": float(x.max())} if len(x) else None
+
+
+def calibration_entry(curves: dict[int, list[tuple[int, np.ndarray]]]) -> dict[str, Any]:
+    """The calibration.json entry from the Oracle's curves per seed: the criteria from the pooled final
+    policies, then each seed's final success and its curve under them."""
+    finals = {seed: curve[-1][1] for seed, curve in curves.items()}
+    pooled = np.concatenate(list(finals.values()))
+    crit = criteria(pooled)
+    per_seed = []
+    for seed, curve in sorted(curves.items()):
+        succ_curve = [{"steps": s, "success": success(st, crit)} for s, st in curve]
+        per_seed.append(
+            {
+                "seed": seed,
+                "steps": curve[-1][0],
+                "oracle_success": success(finals[seed], crit),
+                "curve": succ_curve,
+                "steps_to_80": next((c["steps"] for c in succ_curve if c["success"] >= PASS), None),
+            }
+        )
+    surv = pooled[:, 0] > 0
+    oracle = success(pooled, crit)
+    reached = [s["steps_to_80"] for s in per_seed]
     return {
         "env": "quadcopter",
-        "seed": seed,
-        "steps": kept[-1][0],
-        "episodes": len(final),
+        "seeds": sorted(curves),
+        "steps": max(s["steps"] for s in per_seed),
+        "episodes": len(pooled),
         "deterministic": True,
         "survival_rate": float(surv.mean()),
-        "distance_integral": spread(final[surv, 1]) if surv.any() else None,
-        "lin_vel_integral": spread(final[surv, 2]) if surv.any() else None,
-        "ang_vel_integral": spread(final[surv, 3]) if surv.any() else None,
-        "recalibrated": {**crit, "oracle_success": success(final, crit)},
-        "passes_floor": success(final, crit) >= PASS,
-        "curve": succ_curve,
-        "steps_to_80": next((c["steps"] for c in succ_curve if c["success"] >= PASS), None),
+        "distance_integral": _spread(pooled[surv, 1]),
+        "lin_vel_integral": _spread(pooled[surv, 2]),
+        "ang_vel_integral": _spread(pooled[surv, 3]),
+        "recalibrated": {**crit, "oracle_success": oracle},
+        "passes_floor": oracle >= PASS and all(s["oracle_success"] >= PASS for s in per_seed),
+        "per_seed": per_seed,
+        "steps_to_80": None if None in reached else max(reached),
     }
+
+
+def _curve_job(job: tuple[int, int, int, str]) -> list[tuple[int, np.ndarray]]:
+    return oracle_curve(*job)
 
 
 def calibrate(args: argparse.Namespace) -> int:
     """Calibrate the quadcopter into ``OUT/calibration.json`` (merged with the other envs of a file made by
     the same code)."""
+    from morse.utils.procs import imap_processes
+
     out = Path(args.out) / "calibration.json"
-    row = calibrate_one(args.calibration_steps, args.calibration_every, 0, args.runs_dir)
+    seeds = list(dict.fromkeys(args.calibration_seeds))
+    jobs = [(args.calibration_steps, args.calibration_every, seed, args.runs_dir) for seed in seeds]
+    done = dict(imap_processes(_curve_job, jobs, args.workers))  # {job index: curve}
+    curves = {seed: done[i] for i, seed in enumerate(seeds)}
+    row = calibration_entry(curves)
     protocol = (
-        "App. A.2 with deterministic evaluation: train the Oracle for calibration_steps, evaluating its "
-        f"mean-action policy every calibration_every steps ({CURVE_EPISODES} fresh episodes; "
-        f"{FINAL_EPISODES} at the end); each limit (sum |p - p*| dt, sum |v_b|^2 dt, sum |w_b|^2 dt) at "
-        "the 95th percentile of the final policy's surviving episodes, rounded up to two significant "
-        "digits; success also needs survival to the time limit; the curve judges every kept policy by "
-        "the final criteria"
+        "App. A.2 with deterministic evaluation: train the Oracle for calibration_steps on each of the "
+        "calibration seeds (held out from the experiments' seeds), evaluating its mean-action policy every "
+        f"calibration_every steps ({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the end); each "
+        "limit (sum |p - p*| dt, sum |v_b|^2 dt, sum |w_b|^2 dt) at the 95th percentile of the pooled "
+        "surviving episodes of the seeds' final policies, rounded up to two significant digits; success "
+        "also needs survival to the time limit; each seed's curve judges its kept policies by those criteria"
     )
     write_calibration(out, [row], command_line(args), protocol)
     print(out.read_text())

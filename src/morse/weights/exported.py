@@ -134,14 +134,26 @@ class ExportedWeights(Mapping[str, float]):
         x = np.asarray(obs, dtype=np.float32)
         if self.network is None:
             return np.broadcast_to(self.constant, (*x.shape[:-1], len(self.names))).copy()
-        norm = self.network.get("obs_norm")
+        module, norm = self._frozen()
         if norm is not None:  # as morse.inner.normalize.RunningNorm, statistics frozen
-            mean, var = np.asarray(norm["mean"]), np.asarray(norm["var"])
-            x = np.clip((x - mean) / np.sqrt(var + norm["eps"]), -norm["clip"], norm["clip"]).astype(
-                np.float32
-            )
+            mean, std, clip = norm
+            x = np.clip((x - mean) / std, -clip, clip).astype(np.float32)
         with torch.no_grad():
-            return self.module()(torch.as_tensor(x)).double().numpy()
+            return module(torch.as_tensor(x)).double().numpy()
+
+    def _frozen(self) -> tuple[RewardWeights, tuple[np.ndarray, np.ndarray, float] | None]:
+        """The network and its observation normalisation ``(mean, std, clip)``, built once (``at`` runs at
+        every env step of a :class:`~morse.integrations.gymnasium.ShapedReward`)."""
+        cached = self.__dict__.get("_frozen_cache")
+        if cached is None:
+            norm = self.network.get("obs_norm")
+            stats = None
+            if norm is not None:
+                mean, var = np.asarray(norm["mean"]), np.asarray(norm["var"])
+                stats = (mean, np.sqrt(var + norm["eps"]), norm["clip"])
+            cached = (self.module(), stats)
+            object.__setattr__(self, "_frozen_cache", cached)  # a cache: the weights stay frozen
+        return cached
 
     def to_dict(self) -> dict[str, Any]:
         return {
