@@ -45,6 +45,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ),
     (
         "experiment",
+        "dr",
+        "morse.benchmarks.dr",
+        "stage 2 under domain randomisation: SB3 PPO on the Oracle's vs stage-1 MORSE weights",
+    ),
+    (
+        "experiment",
         "compare",
         "morse.benchmarks.compare",
         "one setting against its baseline, seed by seed, across two results files",
