@@ -156,3 +156,16 @@ def test_rsl_rl_is_a_third_reference_on_the_same_episodes(tmp_path):
     (run,) = entry["rsl_rl_ppo"]["runs"]
     assert run["episodes"] == 2 and run["env_steps"] == 1024 and run["code_hash"]
     assert "paired_success_diff_rsl_rl" in entry and "success_ratio_rsl_rl" in entry
+
+
+def test_an_adaptive_learning_rate_joins_the_layout_only_where_the_task_sets_it():
+    from morse.benchmarks.parity_layout import learner_settings, sb3_settings, task_layout
+    from morse.tasks.registry import make_task
+
+    pendulum = task_layout(make_task("pendulum-mo"))
+    assert "desired_kl" not in pendulum and "desired_kl" not in learner_settings(pendulum)
+    quad = task_layout(make_task("quadcopter", level="hard"))
+    assert quad["desired_kl"] == 0.01 and learner_settings(quad)["desired_kl"] == 0.01
+    with pytest.raises(ValueError, match=r"desired_kl=0.01 .* SB3's PPO does not have"):
+        sb3_settings(quad)
+    assert task_layout(make_task("pendulum-mo"), {"desired_kl": 0.02})["desired_kl"] == 0.02

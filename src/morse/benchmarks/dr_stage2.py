@@ -141,14 +141,6 @@ def evaluate(
     }
 
 
-def _ppo_kwargs(layout: dict[str, Any]) -> dict[str, Any]:
-    from morse.benchmarks.parity_layout import SHARED_PPO
-
-    kw = {k: layout[k] for k in SHARED_PPO if k != "normalize_obs"}
-    kw["hidden"] = tuple(kw["hidden"])
-    return kw
-
-
 # ------------------------------------------------------------------------------------------- checkpoints
 def _set_aside(run_dir: Path) -> None:
     n = 0
@@ -238,6 +230,7 @@ def train(job: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from morse.benchmarks.parity_layout import sb3_settings
     from morse.benchmarks.ppo_reference import sb3_ppo
     from morse.envs.domain_randomization import with_domain_randomization
     from morse.tasks.registry import make_task
@@ -278,7 +271,7 @@ def train(job: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     else:
         if layout["normalize_obs"]:
             venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, epsilon=1e-8)
-        model = sb3_ppo(venv, seed, n_steps=layout["n_steps"], **_ppo_kwargs(layout))
+        model = sb3_ppo(venv, seed, n_steps=layout["n_steps"], **sb3_settings(layout))
     t0, wall0 = time.perf_counter(), float(progress["wall_s"])
 
     def save(p: dict[str, Any]) -> None:

@@ -27,6 +27,8 @@ SHARED_PPO = (
     "hidden",
     "log_std_init",
 )
+#: Layout keys present only where the task sets them (so the layouts of tasks without them stay as they were).
+OPTIONAL_PPO = ("desired_kl",)
 
 
 # ------------------------------------------------------------------------------------------- task specs
@@ -92,13 +94,36 @@ def task_layout(task: Task, overrides: Mapping[str, Any] | None = None) -> dict[
         "n_envs": int(task.defaults.get("n_envs", base.n_envs)),
         "n_steps": int(task.defaults.get("n_steps", base.n_steps)),
         **{k: ppo[k] for k in SHARED_PPO},
+        **{k: ppo[k] for k in OPTIONAL_PPO if ppo[k] is not None},
     }
     for key, value in (overrides or {}).items():
-        if key not in layout:
+        if key not in layout and key not in OPTIONAL_PPO:
             raise ValueError(f"--set {key}: not a layout key; valid: {', '.join(layout)}")
         layout[key] = value
     layout["hidden"] = [int(h) for h in layout["hidden"]]
     return layout
+
+
+def learner_settings(layout: Mapping[str, Any]) -> dict[str, Any]:
+    """The layout's :class:`~morse.inner.ppo.PPOConfig` fields (``TrainConfig.learner`` of our PPO's and
+    rsl-rl's runs)."""
+    return {k: layout[k] for k in (*SHARED_PPO, *OPTIONAL_PPO) if k in layout}
+
+
+def sb3_settings(layout: Mapping[str, Any]) -> dict[str, Any]:
+    """The layout as :func:`morse.benchmarks.ppo_reference.sb3_ppo`'s keyword arguments.
+
+    Raises:
+        ValueError: The layout has an adaptive learning rate (``desired_kl``), which SB3's PPO lacks.
+    """
+    if layout.get("desired_kl") is not None:
+        raise ValueError(
+            f"the layout sets desired_kl={layout['desired_kl']} (rsl-rl's adaptive learning rate), which "
+            f"SB3's PPO does not have: leave sb3_ppo out (--impls) or --set desired_kl=null"
+        )
+    kw = {k: layout[k] for k in SHARED_PPO if k != "normalize_obs"}
+    kw["hidden"] = tuple(kw["hidden"])
+    return kw
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, Any]:

@@ -49,9 +49,10 @@ import numpy as np
 
 from morse.benchmarks.experiment import check_append
 from morse.benchmarks.parity_layout import (
-    SHARED_PPO,
+    learner_settings,
     parse_sets,
     resolve_task,
+    sb3_settings,
     task_layout,
     task_weights,
 )
@@ -137,7 +138,7 @@ def _run_morse(
         persistent_episodes=True,
         eval_episodes=0,
         checkpoint_every=10**6,
-        learner={k: layout[k] for k in SHARED_PPO},
+        learner=learner_settings(layout),
     )
     t0 = time.perf_counter()
     run_training(config, run_dir, task=task, progress=False)
@@ -179,9 +180,7 @@ def _run_sb3(task: Task, layout: dict[str, Any], steps: int, seed: int, cfg: dic
     )
     if layout["normalize_obs"]:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, epsilon=1e-8)
-    ppo_kw = {k: layout[k] for k in SHARED_PPO if k != "normalize_obs"}
-    ppo_kw["hidden"] = tuple(ppo_kw["hidden"])
-    model = sb3_ppo(venv, seed, n_steps=layout["n_steps"], **ppo_kw)
+    model = sb3_ppo(venv, seed, n_steps=layout["n_steps"], **sb3_settings(layout))
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - t0
@@ -221,7 +220,7 @@ def _run_rsl_rl(
         n_steps=layout["n_steps"],
         eval_episodes=0,
         checkpoint_every=10**6,
-        learner={k: layout[k] for k in SHARED_PPO},
+        learner=learner_settings(layout),
     )
     t0 = time.perf_counter()
     summary = train_rsl_rl(config, run_dir, task)
