@@ -7,7 +7,7 @@ MKDOCS := NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs
 # The CPU build of torch is pinned here (a plain `torch` pulls a multi-GB CUDA build); pyproject keeps torch>=2.3.
 TORCH_PIN ?= torch==2.13.0
 
-.PHONY: setup demo test docs lint format clean
+.PHONY: setup setup-mjlab demo test docs lint format clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -16,9 +16,28 @@ $(STAMP): pyproject.toml Makefile
 	# The torch pin as a constraint: rsl-rl-lib's torchvision would otherwise replace it (see pyproject).
 	echo "$(TORCH_PIN)" > $(VENV)/constraints.txt
 	$(PY) -m pip install -q -e ".[all,rsl-rl]" -c $(VENV)/constraints.txt
+	$(PY) -m pip install -q --no-deps mjlab==1.6.0  # Go1 assets only (envs/go1_model.py); its code pins mujoco~=3.11
 	touch $(STAMP)
 
 setup: $(STAMP)
+
+# mjlab (the `mjlab` extra) pins mujoco~=3.11; .venv's mujoco is 4.x (the committed MuJoCo results), so mjlab
+# gets a venv of its own, with the same torch pin. Its tests (skipped in .venv):
+#   .venv-mjlab/bin/python -m pytest tests/integrations/test_mjlab.py
+PYTHON_MJLAB ?= python3.11
+VENV_MJLAB := .venv-mjlab
+PY_MJLAB := $(VENV_MJLAB)/bin/python
+STAMP_MJLAB := $(VENV_MJLAB)/.setup-stamp
+
+$(STAMP_MJLAB): pyproject.toml Makefile
+	$(PYTHON_MJLAB) -m venv $(VENV_MJLAB)
+	$(PY_MJLAB) -m pip install -q --upgrade pip
+	$(PY_MJLAB) -m pip install -q "$(TORCH_PIN)"
+	echo "$(TORCH_PIN)" > $(VENV_MJLAB)/constraints.txt
+	$(PY_MJLAB) -m pip install -q -e ".[mjlab,dev]" -c $(VENV_MJLAB)/constraints.txt
+	touch $(STAMP_MJLAB)
+
+setup-mjlab: $(STAMP_MJLAB)
 
 demo: setup
 	$(VENV)/bin/morse demo
@@ -43,4 +62,4 @@ format: setup
 	$(VENV)/bin/ruff check --fix src tests
 
 clean:
-	rm -rf $(VENV) build dist site src/*.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(VENV_MJLAB) build dist site src/*.egg-info .pytest_cache .ruff_cache

@@ -152,3 +152,28 @@ def test_env_modules_never_import_the_registry():
 
     for f in Path(morse.envs.__file__).parent.glob("*.py"):
         assert "morse.tasks.registry" not in f.read_text(), f"{f.name} imports the task registry"
+
+
+def test_a_prefix_spec_resolves_through_its_entry_point(monkeypatch):
+    from morse.tasks import registry
+
+    made = []
+
+    class EntryPoint:
+        def load(self):
+            return lambda rest, **kw: (made.append((rest, kw)), registry.make_task("cartpole-mo"))[1]
+
+    monkeypatch.setattr(registry, "prefixes", lambda: {"fake": EntryPoint()})
+    task = registry.make_task("fake:Some-Task-Id", level="hard")
+    assert task.name == "cartpole-mo" and made == [("Some-Task-Id", {"level": "hard"})]
+    with pytest.raises(TaskError, match=r"unknown task 'nope:x'.*'fake:\.\.\.'"):
+        registry.make_task("nope:x")
+
+
+def test_the_mjlab_prefix_is_declared():
+    from morse.tasks import registry
+
+    ep = registry.prefixes().get("mjlab")
+    if ep is None:
+        pytest.skip("morse-rl's entry points are not installed (pip install -e . registers them)")
+    assert ep.value == "morse.integrations.mjlab:task"

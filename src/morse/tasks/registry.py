@@ -1,9 +1,11 @@
-"""Tasks by name, or from a user file: ``"cartpole-mo"`` or ``"path/to/file.py:function"``."""
+"""Tasks by name, from a user file or from a package: ``"cartpole-mo"``, ``"path/to/file.py:function"`` or
+``"prefix:rest"`` (e.g. ``"mjlab:Mjlab-Velocity-Flat-Unitree-Go1"``)."""
 
 from __future__ import annotations
 
 import functools
 import importlib
+import importlib.metadata
 import importlib.util
 from collections.abc import Callable
 from pathlib import Path
@@ -25,7 +27,33 @@ _BUILTIN: dict[str, tuple[str, str, dict[str, Any], str | None]] = {
     "walker2d": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "walker2d"}, "mujoco"),
     "halfcheetah": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "halfcheetah"}, "mujoco"),
     "quadcopter": ("morse.envs.quadcopter", "quadcopter_task", {}, None),
+    "go1-2obj": ("morse.envs.go1", "go1_task", {"n_obj": 2}, "mujoco"),
+    "go1-9obj": ("morse.envs.go1", "go1_task", {"n_obj": 9}, "mujoco"),
 }
+
+
+#: Entry-point group of task-spec prefixes: ``"prefix:rest"`` resolves to ``factory(rest, **kwargs)``, the
+#: entry point named ``prefix``. morse-rl declares its own in pyproject.toml (``mjlab``), so this layer names
+#: no module above it, and another package can add a prefix of its own.
+PREFIX_GROUP = "morse.task_prefixes"
+
+
+def prefixes() -> dict[str, importlib.metadata.EntryPoint]:
+    """The installed task-spec prefixes (:data:`PREFIX_GROUP`), by name."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=PREFIX_GROUP)}
+
+
+def _prefix_task(prefix: str, rest: str, kwargs: dict[str, Any]) -> Task:
+    """``factory(rest, **kwargs)`` of the prefix's entry point.
+
+    Raises:
+        TaskError: The entry point's module or its library is not installed (names both).
+    """
+    try:
+        factory = prefixes()[prefix].load()
+    except ImportError as exc:
+        raise TaskError(f"task spec {prefix + ':' + rest!r}: {exc}") from exc
+    return factory(rest, **kwargs)
 
 
 def register(name: str, factory: Callable[..., Task]) -> None:
@@ -62,8 +90,8 @@ def make_task(spec: str | Task, **kwargs: Any) -> Task:
     """Resolve a task.
 
     Args:
-        spec: A :class:`Task`, a registered name, or ``file.py:function`` where ``function(**kwargs)``
-            returns a Task.
+        spec: A :class:`Task`, a registered name, ``file.py:function`` where ``function(**kwargs)``
+            returns a Task, or ``prefix:rest`` for an installed prefix (:func:`prefixes`).
         kwargs: Passed to the factory (e.g. ``level="hard"``).
 
     Raises:
@@ -91,9 +119,12 @@ def make_task(spec: str | Task, **kwargs: Any) -> Task:
         if not callable(factory):
             raise TaskError(f"task file {file} has no function {fn_name!r}")
         task = factory(**kwargs)
+    elif ":" in spec and spec.split(":", 1)[0] in prefixes():
+        task = _prefix_task(*spec.split(":", 1), kwargs)
     else:
+        extra = "".join(f", '{p}:...'" for p in sorted(prefixes()))
         raise TaskError(
-            f"unknown task {spec!r}; registered: {', '.join(registered())}, or give 'file.py:function'"
+            f"unknown task {spec!r}; registered: {', '.join(registered())}, or give 'file.py:function'{extra}"
         )
     if not isinstance(task, Task):
         raise TaskError(f"task spec {spec!r} returned {type(task).__name__}, not a morse.Task")
