@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from morse.benchmarks.lookahead import _cos, _objectives, estimate, lookahead
+from morse.benchmarks.lookahead import _cos, _objectives, estimate, lookahead, seed_configs
 from morse.benchmarks.markdown import captioned_table
 from morse.outer.metagrad import unrolled_hypergradient
 from morse.trainer.config import TrainConfig
@@ -252,23 +252,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from morse.tasks.registry import make_task
-
     if any(k < 1 for k in args.unroll_steps):
         raise ValueError(f"--unroll-steps must be >= 1, got {args.unroll_steps}")
-    task = make_task(args.task, level=args.level) if args.level else make_task(args.task)
-    base = {**TrainConfig.task_defaults(task.defaults), **TrainConfig.parse_overrides(args.set)}
+    task, configs = seed_configs(args)
     rows, cfg = [], None
-    for seed in args.seeds:
-        cfg = TrainConfig(
-            task=args.task,
-            task_kwargs={"level": args.level} if args.level else {},
-            method=args.method,
-            seed=seed,
-            eval_episodes=0,
-            **base,
-        )
-        cfg = dataclasses.replace(cfg, total_steps=cfg.steps_per_epoch * (args.warmup_epochs + args.batches))
+    for seed, cfg in configs:
         for r in measure(cfg, args.warmup_epochs, args.batches, args.unroll_steps, args.eps, task):
             rows.append({"seed": seed, **r})
             print(f"seed {seed} batch {r['batch']} ({r['successes']} successes): {_progress(r)}", flush=True)

@@ -169,12 +169,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/hypergrad_lookahead")
 
 
-def run(args: argparse.Namespace) -> int:
+def seed_configs(args: argparse.Namespace) -> tuple[Any, list[tuple[int, TrainConfig]]]:
+    """The task of ``--task`` / ``--level`` and, per ``--seeds`` seed, the config of a run that trains
+    ``--warmup-epochs`` epochs and then yields ``--batches`` measured batches (task defaults + ``--set``)."""
     from morse.tasks.registry import make_task
 
     task = make_task(args.task, level=args.level) if args.level else make_task(args.task)
     base = {**TrainConfig.task_defaults(task.defaults), **TrainConfig.parse_overrides(args.set)}
-    rows = []
+    configs = []
     for seed in args.seeds:
         cfg = TrainConfig(
             task=args.task,
@@ -184,7 +186,15 @@ def run(args: argparse.Namespace) -> int:
             eval_episodes=0,
             **base,
         )
-        cfg = dataclasses.replace(cfg, total_steps=cfg.steps_per_epoch * (args.warmup_epochs + args.batches))
+        epochs = args.warmup_epochs + args.batches
+        configs.append((seed, dataclasses.replace(cfg, total_steps=cfg.steps_per_epoch * epochs)))
+    return task, configs
+
+
+def run(args: argparse.Namespace) -> int:
+    task, configs = seed_configs(args)
+    rows = []
+    for seed, cfg in configs:
         for r in measure(cfg, args.warmup_epochs, args.batches, args.eps, task):
             rows.append({"seed": seed, **r})
             print(

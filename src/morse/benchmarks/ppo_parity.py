@@ -115,18 +115,19 @@ def evaluate(
 
 
 # ------------------------------------------------------------------------------------------- one run each
-def _run_morse(
-    task: Task, name: str, kwargs: dict[str, Any], layout: dict[str, Any], steps: int, seed: int, cfg: dict
-) -> dict[str, Any]:
-    from morse.trainer.api import run_training
-    from morse.trainer.config import TrainConfig
-    from morse.trainer.run_dir import RunDir
-    from morse.trainer.trainer import Trainer
-
-    run_dir = Path(cfg["runs_dir"]) / f"{task.name}_morse_ppo_s{seed}"
+def _fresh_run_dir(cfg: dict, task: Task, impl: str, seed: int) -> Path:
+    """The run's directory, emptied: an interrupted run restarts (results are those of uninterrupted runs)."""
+    run_dir = Path(cfg["runs_dir"]) / f"{task.name}_{impl}_s{seed}"
     if run_dir.exists():
-        shutil.rmtree(run_dir)  # an interrupted run restarts: results are those of uninterrupted runs
-    config = TrainConfig(
+        shutil.rmtree(run_dir)
+    return run_dir
+
+
+def _oracle_config(name: str, kwargs: dict[str, Any], layout: dict[str, Any], steps: int, seed: int) -> Any:
+    """The TrainConfig of our PPO's and rsl-rl's runs: the oracle weights held, the shared layout."""
+    from morse.trainer.config import TrainConfig
+
+    return TrainConfig(
         task=name,
         task_kwargs=kwargs,
         method="oracle",
@@ -140,6 +141,17 @@ def _run_morse(
         checkpoint_every=10**6,
         learner=learner_settings(layout),
     )
+
+
+def _run_morse(
+    task: Task, name: str, kwargs: dict[str, Any], layout: dict[str, Any], steps: int, seed: int, cfg: dict
+) -> dict[str, Any]:
+    from morse.trainer.api import run_training
+    from morse.trainer.run_dir import RunDir
+    from morse.trainer.trainer import Trainer
+
+    run_dir = _fresh_run_dir(cfg, task, "morse_ppo", seed)
+    config = _oracle_config(name, kwargs, layout, steps, seed)
     t0 = time.perf_counter()
     run_training(config, run_dir, task=task, progress=False)
     wall = time.perf_counter() - t0
@@ -200,28 +212,13 @@ def _run_sb3(task: Task, layout: dict[str, Any], steps: int, seed: int, cfg: dic
 def _run_rsl_rl(
     task: Task, name: str, kwargs: dict[str, Any], layout: dict[str, Any], steps: int, seed: int, cfg: dict
 ) -> dict[str, Any]:
-    from morse.trainer.config import TrainConfig
     from morse.utils.optional import require
 
     require("rsl_rl", "rsl-rl", "The rsl-rl side of the parity benchmark")
     from morse.integrations.rsl_rl.train import load_policy, train_rsl_rl
 
-    run_dir = Path(cfg["runs_dir"]) / f"{task.name}_rsl_rl_ppo_s{seed}"
-    if run_dir.exists():
-        shutil.rmtree(run_dir)  # an interrupted run restarts: results are those of uninterrupted runs
-    config = TrainConfig(
-        task=name,
-        task_kwargs=kwargs,
-        method="oracle",
-        algo="ppo",
-        total_steps=steps,
-        seed=seed,
-        n_envs=layout["n_envs"],
-        n_steps=layout["n_steps"],
-        eval_episodes=0,
-        checkpoint_every=10**6,
-        learner=learner_settings(layout),
-    )
+    run_dir = _fresh_run_dir(cfg, task, "rsl_rl_ppo", seed)
+    config = _oracle_config(name, kwargs, layout, steps, seed)
     t0 = time.perf_counter()
     summary = train_rsl_rl(config, run_dir, task)
     wall = time.perf_counter() - t0
