@@ -4,6 +4,7 @@ computations, commands, seeded resets, exact resume, success."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib.util
 import io
 import math
@@ -276,6 +277,10 @@ def test_success_needs_survival_and_both_criteria_on_a_synthetic_episode():
 
     out, env = run(Criteria())
     assert out.success.all()
+    ended = env.ended_criteria()  # the calibration's statistics, keyed by the Criteria's fields
+    assert list(ended) == ["tracking_error", "action_rate"] == [f.name for f in dataclasses.fields(Criteria)]
+    assert ended["tracking_error"] is env.ended_tracking_error
+    assert ended["action_rate"] is env.ended_action_rate
     np.testing.assert_allclose(env.ended_action_rate.numpy(), [rate, rate], rtol=1e-6)
     np.testing.assert_allclose(-out.term_sums[:, 1].numpy() / 0.02, [rate, rate], rtol=1e-6)
     err = env.ended_tracking_error.numpy()

@@ -115,6 +115,31 @@ def test_success_needs_the_time_limit_and_the_criteria():
     assert not out.success.any() and out.truncated.all()
 
 
+def test_ended_criteria_are_the_criteria_fields_of_the_episodes_that_ended():
+    """The calibration's statistics (:class:`~morse.tasks.vec_env.CalibratableVecEnv`): ``distance`` is
+    ``ended_distance``, the velocity criteria the negated term sums; 0 where no episode ended."""
+    import dataclasses
+
+    from morse.tasks.vec_env import CalibratableVecEnv
+
+    env = QuadcopterEnvs(3, seed=0, params=QuadcopterParams(episode_steps=5))
+    assert isinstance(env, CalibratableVecEnv)
+    a = _act(3, HOVER, roll=0.3)
+    a[0, 1] = 0.0
+    out = env.step(a)
+    ended = env.ended_criteria()
+    assert list(ended) == [f.name for f in dataclasses.fields(Criteria)]
+    assert all(v.dtype == torch.float64 and v.shape == (3,) and not v.any() for v in ended.values())
+    for _ in range(4):
+        out = env.step(a)
+    ended = env.ended_criteria()
+    assert out.truncated.all()
+    torch.testing.assert_close(ended["distance"], env.ended_distance, rtol=0, atol=0)
+    torch.testing.assert_close(ended["lin_vel"], -out.term_sums[:, 1], rtol=0, atol=0)
+    torch.testing.assert_close(ended["ang_vel"], -out.term_sums[:, 2], rtol=0, atol=0)
+    assert ended["ang_vel"][0] == 0.0 and (ended["ang_vel"][1:] > 0).all()  # only envs 1, 2 roll
+
+
 def test_state_dict_resumes_bit_for_bit():
     gen = torch.Generator().manual_seed(0)
     acts = [torch.rand(8, 4, generator=gen) * 2 - 1 for _ in range(60)]

@@ -41,14 +41,18 @@ LABELS = {
     "MORSE (no wait)": "morse-no-wait",  # ours minus the inner-convergence gate (not in the paper)
 }
 ENVS = ("halfcheetah", "hopper", "walker2d")
-#: The paper's Isaac Sim tasks as shipped here (vectorised, ``Task.make_vec_env``).
-ISAAC_ENVS = ("quadcopter",)
+#: The paper's Isaac Sim tasks as shipped here (vectorised, ``Task.make_vec_env``, with calibratable criteria:
+#: :mod:`morse.benchmarks.vec_calibration`).
+ISAAC_ENVS = ("quadcopter", "go1-2obj", "go1-9obj")
 
 
 def add_arguments(
-    p: argparse.ArgumentParser, envs: tuple[str, ...] = ENVS, out: str = "results/mujoco"
+    p: argparse.ArgumentParser,
+    envs: tuple[str, ...] = ENVS,
+    out: str = "results/mujoco",
+    default_env: str = "hopper",
 ) -> None:
-    p.add_argument("--env", nargs="+", default=[envs[0] if len(envs) == 1 else "hopper"], choices=envs)
+    p.add_argument("--env", nargs="+", default=[default_env], choices=envs)
     p.add_argument("--level", nargs="+", default=["hard"], choices=["easy", "hard"])
     p.add_argument("--methods", nargs="+", default=["Oracle", "Gradient", "MORSE"], choices=list(LABELS))
     p.add_argument("--seeds", type=int, default=3, help="run seeds 0 .. SEEDS-1")
@@ -99,7 +103,7 @@ def add_arguments(
 
 def add_isaac_arguments(p: argparse.ArgumentParser) -> None:
     """``morse experiment isaac``: the same comparison on the Isaac-half tasks (vectorised)."""
-    add_arguments(p, ISAAC_ENVS, "results/isaac_headline")
+    add_arguments(p, ISAAC_ENVS, "results/isaac_headline", default_env="quadcopter")
     p.add_argument(
         "--calibration-seeds",
         type=int,
@@ -108,12 +112,19 @@ def add_isaac_arguments(p: argparse.ArgumentParser) -> None:
         help="with --calibrate: the Oracle's training seeds (held out from the reported 0-7); the criteria "
         "come from their final policies pooled",
     )
+    p.add_argument(
+        "--calibration-episodes",
+        type=int,
+        default=400,
+        help="with --calibrate: deterministic episodes of each seed's final policy (half as many for each "
+        "earlier kept policy)",
+    )
 
 
 def run_isaac(args: argparse.Namespace) -> int:
     if args.calibrate:
         _local_only(backend_from_args(args))
-        from morse.benchmarks.quadcopter_calibration import calibrate
+        from morse.benchmarks.vec_calibration import calibrate
 
         return calibrate(args)
     return run(args)

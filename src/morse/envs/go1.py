@@ -128,7 +128,9 @@ class Criteria:
 
 class Go1Envs(VecEnv):
     """N Go1s on one :class:`mujoco.MjModel`, one :class:`mujoco.MjData` each, stepped together, resetting
-    each episode as it ends (a :class:`~morse.tasks.vec_env.VecEnv`; see the module docstring).
+    each episode as it ends (a :class:`~morse.tasks.vec_env.VecEnv`; see the module docstring). Its
+    :class:`Criteria` are calibratable through :meth:`ended_criteria`
+    (:class:`~morse.tasks.vec_env.CalibratableVecEnv`).
 
     Args:
         num_envs: N.
@@ -314,6 +316,11 @@ class Go1Envs(VecEnv):
             length=length,
             term_sums=term_sums,
         )
+
+    def ended_criteria(self) -> dict[str, torch.Tensor]:
+        """The :class:`Criteria` statistics of the episodes that ended at the last step, ``[N]`` float64
+        each (0 elsewhere): :attr:`ended_tracking_error` and :attr:`ended_action_rate`."""
+        return {"tracking_error": self.ended_tracking_error, "action_rate": self.ended_action_rate}
 
     # -- checkpoints ----------------------------------------------------------------------------------------
 

@@ -210,7 +210,8 @@ class Criteria:
 
 class QuadcopterEnvs(VecEnv):
     """N quadcopters stepped together on one device, resetting each episode as it ends (a
-    :class:`~morse.tasks.vec_env.VecEnv`).
+    :class:`~morse.tasks.vec_env.VecEnv`; its :class:`Criteria` calibratable through :meth:`ended_criteria`,
+    :class:`~morse.tasks.vec_env.CalibratableVecEnv`).
 
     Args:
         num_envs: N.
@@ -246,6 +247,8 @@ class QuadcopterEnvs(VecEnv):
         self.dist_int = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
         #: ``sum |p - p*| dt`` of the episodes that ended at the last step (0 elsewhere), ``[N]``.
         self.ended_distance = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
+        #: The last step's ``done`` ``[N]`` and term sums ``[N, 3]``, for :meth:`ended_criteria`.
+        self._ended = (torch.zeros(num_envs, dtype=torch.bool, device=self.device), self.episode.sums.clone())
         self._restart(torch.ones(num_envs, dtype=torch.bool, device=self.device), self._draw(num_envs))
 
     def _draw(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
@@ -296,6 +299,7 @@ class QuadcopterEnvs(VecEnv):
         truncated = (self.episode.length + 1 >= self.p.episode_steps) & ~terminated
         done = terminated | truncated
         length, term_sums = self.episode.add(r, done)
+        self._ended = (done, term_sums)
         self.dist_int += (self.goal - self.state.pos).norm(dim=1).double() * self.p.dt
         self.ended_distance = torch.where(done, self.dist_int, torch.zeros_like(self.dist_int))
         final_obs = observe(self.state, self.goal)
@@ -303,6 +307,14 @@ class QuadcopterEnvs(VecEnv):
         self._restart(done, self._draw(int(done.sum())))
         obs = torch.where(done.unsqueeze(1), observe(self.state, self.goal), final_obs)
         return VecStep(obs, final_obs, r, terminated, truncated, success, length, term_sums)
+
+    def ended_criteria(self) -> dict[str, torch.Tensor]:
+        """The :class:`Criteria` statistics of the episodes that ended at the last step, ``[N]`` float64
+        each (0 elsewhere): ``distance`` is :attr:`ended_distance`, ``lin_vel`` and ``ang_vel`` the negated
+        episode sums of those two terms (``sum |v_b|^2 dt``, ``sum |w_b|^2 dt``)."""
+        done, sums = self._ended
+        ended = torch.where(done.unsqueeze(1), -sums[:, 1:], torch.zeros_like(sums[:, 1:]))
+        return {"distance": self.ended_distance, "lin_vel": ended[:, 0], "ang_vel": ended[:, 1]}
 
     def _meets_criteria(self, term_sums: torch.Tensor) -> torch.Tensor:
         c = self.criteria

@@ -18,7 +18,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import torch
@@ -114,6 +114,28 @@ class VecEnv(ABC):
     def close(self) -> None:
         """Release simulators, processes or device memory (the default holds none)."""
         return None
+
+
+@runtime_checkable
+class CalibratableVecEnv(Protocol):
+    """A :class:`VecEnv` whose success criteria can be calibrated from a trained policy's episodes
+    (``morse experiment isaac --calibrate``, App. A.2).
+
+    Its success test is a frozen dataclass of float limits, :attr:`criteria`: an episode succeeds when it
+    survives to the time limit (ends truncated, not terminated) and each of its statistics is strictly below
+    the field of that name. :meth:`ended_criteria` reports those statistics, so that a calibration sets each
+    limit from episodes without knowing what the statistics mean. The env's module also offers a task
+    factory taking ``criteria=`` (an instance of the same dataclass) to run with the calibrated limits.
+    """
+
+    criteria: Any
+    """The limits in use: a dataclass whose fields name the statistics (e.g. ``Criteria(distance, ...)``)."""
+
+    def ended_criteria(self) -> dict[str, torch.Tensor]:
+        """The statistics of the episodes that ended at the last :meth:`VecEnv.step`, one ``[N]`` float64
+        tensor per field of :attr:`criteria`, in the dataclass's field order (read where ``done``; 0
+        elsewhere)."""
+        ...
 
 
 class EpisodeSums:
