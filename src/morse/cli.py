@@ -41,7 +41,7 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
         "experiment",
         "sweep",
         "morse.benchmarks.sweep",
-        "Optuna TPE over constant weights, one PPO run per trial",
+        "Optuna TPE (or --search pbt: Ray Tune PBT) over constant weights",
     ),
     (
         "experiment",

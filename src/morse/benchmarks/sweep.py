@@ -11,6 +11,9 @@ stored ones) and the interrupted trial resumes from its checkpoint.
 For the comparison with MORSE at equal env steps we record, per sweep, the cumulative env steps after each
 trial and the first cumulative step at which a trial's training success rate (per epoch) reached 80 %.
 
+``--search pbt`` runs Ray Tune's Population Based Training over the same weights instead
+(:mod:`morse.benchmarks.pbt`); both searches share this command's results-file bookkeeping and report parts.
+
 Provenance: each trial in the state file records its ``code_hash``; resuming a sweep whose finished trials
 another code made is refused (naming the state file and both hashes). Rows carry ``commit`` and
 ``code_hash``, the results file ``versions`` at the top level, and adding rows to a file of other code is
@@ -20,6 +23,7 @@ refused before anything runs unless ``--allow-mixed`` (:func:`morse.benchmarks.e
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,19 +38,58 @@ from morse.utils.io import atomic_write_json, atomic_write_text, command_line, r
 from morse.utils.stats import summarize
 
 LABEL = "Optuna TPE (constant weights)"
+#: The TPE-only flags and their defaults (None on the parser, so that ``--search pbt`` can refuse them).
+TPE_DEFAULTS = {"trials": 4, "trial_steps": 500_000, "startup_trials": 2}
+#: Where each search writes by default: ``(--out, --runs-dir)``.
+DEFAULT_DIRS = {
+    "tpe": ("results/mujoco_optuna", "runs/experiments/optuna"),
+    "pbt": ("results/mujoco_pbt", "runs/experiments/pbt"),
+}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from morse.benchmarks import pbt  # imports no Ray until a PBT sweep runs
+
+    p.add_argument(
+        "--search",
+        choices=["tpe", "pbt"],
+        default="tpe",
+        help="tpe: Optuna TPE, one PPO run per trial; pbt: Ray Tune's Population Based Training over a "
+        "population of PPO runs (morse.benchmarks.pbt; the ray extra)",
+    )
     p.add_argument("--env", default="hopper", choices=["halfcheetah", "hopper", "walker2d"])
     p.add_argument("--level", default="hard", choices=["easy", "hard"])
     p.add_argument("--seeds", type=int, default=3, help="independent sweeps (sampler and PPO seed)")
-    p.add_argument("--trials", type=int, default=4, help="trials per sweep")
-    p.add_argument("--trial-steps", type=int, default=500_000, help="env steps of each trial's PPO run")
-    p.add_argument("--startup-trials", type=int, default=2, help="random trials before TPE takes over")
+    p.add_argument("--trials", type=int, default=None, help="tpe: trials per sweep (default 4)")
+    p.add_argument(
+        "--trial-steps",
+        type=int,
+        default=None,
+        help="tpe: env steps of each trial's PPO run (default 500000)",
+    )
+    p.add_argument(
+        "--startup-trials",
+        type=int,
+        default=None,
+        help="tpe: random trials before TPE takes over (default 2)",
+    )
+    pbt.add_arguments(p)
     p.add_argument("--target", type=float, default=0.8, help="success rate whose first crossing we report")
-    p.add_argument("--out", default="results/mujoco_optuna")
-    p.add_argument("--runs-dir", default="runs/experiments/optuna")
-    p.add_argument("--workers", type=int, default=2, help="sweeps at a time on the local backend")
+    p.add_argument(
+        "--out", default=None, help="default: results/mujoco_optuna (tpe), results/mujoco_pbt (pbt)"
+    )
+    p.add_argument(
+        "--runs-dir",
+        default=None,
+        help="default: runs/experiments/optuna (tpe), runs/experiments/pbt (pbt)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="tpe: sweeps at a time on the local backend; pbt: CPUs of the local Ray cluster (members at a "
+        "time)",
+    )
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig overrides")
     p.add_argument(
         "--compare",
@@ -63,18 +106,41 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_backend_arguments(p)
 
 
-def _trial_config(args: dict[str, Any], seed: int, weights: dict[str, float]) -> TrainConfig:
+def search_defaults(ns: argparse.Namespace, own: dict[str, Any], other: dict[str, Any]) -> None:
+    """Fill ``ns``'s flags of this search with their defaults (``own``) and its ``--out`` / ``--runs-dir``;
+    refuse the flags of the other search (``other``), which would be silently ignored.
+
+    Raises:
+        ValueError: A flag of the other search was given (names it).
+    """
+    given = [f"--{k.replace('_', '-')}" for k in other if getattr(ns, k) is not None]
+    if given:
+        raise ValueError(f"{', '.join(given)}: not a flag of --search {ns.search}")
+    for k, v in own.items():
+        if getattr(ns, k) is None:
+            setattr(ns, k, v)
+    out, runs_dir = DEFAULT_DIRS[ns.search]
+    ns.out = ns.out or out
+    ns.runs_dir = ns.runs_dir or runs_dir
+
+
+def constant_config(
+    args: dict[str, Any], seed: int, weights: dict[str, float], steps: int | None = None
+) -> TrainConfig:
+    """A constant-weights PPO run of ``steps`` env steps (default: ``args["trial_steps"]``) on the task
+    ``args["env"]`` at ``args["level"]`` (None: a task without levels)."""
     from morse.tasks.registry import make_task
 
-    task = make_task(args["env"], level=args["level"])
+    task_kwargs = {} if args["level"] is None else {"level": args["level"]}
+    task = make_task(args["env"], **task_kwargs)
     return TrainConfig(
         **{
             **TrainConfig.task_defaults(task.defaults),
             "task": args["env"],
-            "task_kwargs": {"level": args["level"]},
+            "task_kwargs": task_kwargs,
             "method": "constant",
             "seed": seed,
-            "total_steps": args["trial_steps"],
+            "total_steps": args["trial_steps"] if steps is None else steps,
             "init_weights": weights,
             "learner": dict(task.defaults.get("ppo_config", {})),
             "checkpoint_every": 5,
@@ -116,7 +182,7 @@ def run_sweep(args: dict[str, Any], seed: int) -> dict[str, Any]:
     while len(done) < args["trials"]:
         trial = study.ask(dists)
         weights = {n: float(trial.params[n]) for n in task.weight_names}
-        cfg = _trial_config(args, seed, weights)
+        cfg = constant_config(args, seed, weights)
         out = root / f"trial{len(done)}"
         res = run_training(cfg, out, resume=resumable(out, cfg), progress=False)
         study.tell(trial, res.success_rate)
@@ -155,6 +221,12 @@ def _star(a: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
 
 
 def run(ns: argparse.Namespace) -> int:
+    from morse.benchmarks import pbt
+
+    if ns.search == "pbt":
+        search_defaults(ns, pbt.PBT_DEFAULTS, TPE_DEFAULTS)
+        return pbt.run(ns)
+    search_defaults(ns, TPE_DEFAULTS, pbt.PBT_DEFAULTS)
     args = {
         "env": ns.env,
         "level": ns.level,
@@ -169,9 +241,27 @@ def run(ns: argparse.Namespace) -> int:
     backend = backend_from_args(ns)
     if ns.trials < 1 or ns.trial_steps < 1:
         raise ValueError(f"--trials and --trial-steps must be >= 1, got {ns.trials} and {ns.trial_steps}")
-    out = Path(ns.out)
-    path = out / "results.json"
+    path = Path(ns.out) / "results.json"
     keep = {"env", "level", "trials", "trial_steps", "startup_trials", "overrides"}
+    todo = pending_seeds(ns, args, keep, path)
+    commit = args["provenance"]["commit"]
+    jobs = [(args, s, commit) for s in todo]
+    for _, row in backend.imap(_star, jobs, ns.workers, expect=driver_expect(ns.allow_mixed)):
+        row["settings"] = {k: args[k] for k in keep}
+        merge_row(path, row, lambda runs: _results(runs, args))
+        hit = row["steps_to_target"]
+        print(f"{row['key']}: best success {row['best_success']:.2f}, steps to target {hit}")
+    return finish(ns, path, lambda runs: _results(runs, args), write_report)
+
+
+def pending_seeds(ns: argparse.Namespace, args: dict[str, Any], keep: set[str], path: Path) -> list[int]:
+    """The sweep seeds of ``ns`` whose row in ``path`` is missing or was made with other ``keep`` settings;
+    checks that this code may add rows to ``path`` (:func:`~morse.benchmarks.experiment.check_append`) and
+    records this process's provenance in ``args["provenance"]``.
+
+    Raises:
+        ValueError: Mixed provenance without ``--allow-mixed``.
+    """
     todo = []
     existing = load_results(path)
     for seed in range(ns.seeds):
@@ -184,20 +274,24 @@ def run(ns: argparse.Namespace) -> int:
     check_append(path, kept, ns.allow_mixed, file_versions=existing.get("versions"))
     here = provenance.current()
     args["provenance"] = {**here, "versions": provenance.package_versions()}
-    commit = here["commit"]
     print(f"{ns.seeds - len(todo)} sweeps already finished, {len(todo)} to go -> {path}")
-    jobs = [(args, s, commit) for s in todo]
-    for _, row in backend.imap(_star, jobs, ns.workers, expect=driver_expect(ns.allow_mixed)):
-        row["settings"] = {k: args[k] for k in keep}
-        merge_row(path, row, lambda runs: _results(runs, args))
-        hit = row["steps_to_target"]
-        print(f"{row['key']}: best success {row['best_success']:.2f}, steps to target {hit}")
+    return todo
+
+
+def finish(
+    ns: argparse.Namespace,
+    path: Path,
+    build: Callable[[list[dict[str, Any]]], dict[str, Any]],
+    report: Callable[[dict[str, Any], Path, list[dict[str, Any]]], None],
+) -> int:
+    """Rewrite ``path`` from its rows (``build``), then ``report(data, out, others)`` with the rows of the
+    ``--compare`` files that exist, and print the table."""
     if not load_results(path)["runs"]:
         return 0
-    data = merge_row(path, None, lambda runs: _results(runs, args))
+    data = merge_row(path, None, build)
     others = [r for c in map(Path, ns.compare) if c.is_file() for r in load_results(c)["runs"]]
-    write_report(data, out, others)
-    print((out / "table.md").read_text())
+    report(data, path.parent, others)
+    print((path.parent / "table.md").read_text())
     return 0
 
 
@@ -234,12 +328,7 @@ def write_report(data: dict[str, Any], out: Path, others: list[dict[str, Any]] |
     lines = [
         "# Optuna TPE over constant weights (each trial one PPO run)",
         "",
-        *(
-            f"- `{c}` (commit `{str(k)[:7]}`, code hash `{h}`)"
-            for c, k, h in sorted(
-                {(r["command"], r["commit"], r.get("code_hash", "unknown")) for r in data["runs"]}
-            )
-        ),
+        *command_lines(data["runs"]),
         "",
         "| env | level | trials | env steps | best success so far (mean) | 95 % CI | n |",
         "|---|---|---|---|---|---|---|",
@@ -261,6 +350,40 @@ def write_report(data: dict[str, Any], out: Path, others: list[dict[str, Any]] |
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
 
 
+def command_lines(runs: list[dict[str, Any]]) -> list[str]:
+    """One line per distinct (command, commit, code hash) of the sweep rows ``runs``."""
+    return [
+        f"- `{c}` (commit `{str(k)[:7]}`, code hash `{h}`)"
+        for c, k, h in sorted({(r["command"], r["commit"], r.get("code_hash", "unknown")) for r in runs})
+    ]
+
+
+def budget_label(method: str, env_steps: float) -> str:
+    """``"MORSE, 2.0M steps"``: a method's runs are compared at one env-step budget."""
+    return f"{method}, {env_steps / 1e6:.1f}M steps"
+
+
+def as_run(row: dict[str, Any]) -> dict[str, Any]:
+    """A TPE sweep row as an experiment run row (``method``, ``seed``, ``curve`` on the sweep's cumulative
+    env steps, ``env_steps`` = the sweep's total, ``success_rate`` = its best trial's), so that the paired
+    reports (:func:`morse.benchmarks.speed.speed_stats`, :func:`morse.benchmarks.paired.paired_stats`)
+    read it beside MORSE's runs."""
+    offsets = [0, *row["cumulative_env_steps"][:-1]]
+    curve = [
+        [off + int(c[0]), c[1]] for off, t in zip(offsets, row["trials"], strict=True) for c in t["curve"]
+    ]
+    return {
+        "key": row["key"],
+        "env": row["env"],
+        "level": row["level"],
+        "seed": row["seed"],
+        "method": LABEL,
+        "env_steps": int(row["cumulative_env_steps"][-1]),
+        "success_rate": row["best_success"],
+        "curve": curve,
+    }
+
+
 def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]:
     """Rows ``method | runs reaching the target | env steps of each run, by seed`` per env and level."""
     target = data["target"]
@@ -280,8 +403,8 @@ def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]
             others, key=lambda r: (str(r.get("method")), r.get("env_steps", 0), r.get("seed", 0))
         ):
             if (r.get("env"), r.get("level")) == (env, level) and "curve" in r:
-                label = f"{r['method']}, {r.get('env_steps', r['curve'][-1][0]) / 1e6:.1f}M steps"
-                groups.setdefault(label, []).append(first_crossing([r["curve"]], target))
+                name = budget_label(r["method"], r.get("env_steps", r["curve"][-1][0]))
+                groups.setdefault(name, []).append(first_crossing([r["curve"]], target))
         for method, hits in groups.items():
             shown = ", ".join(f"{h:,}" if h is not None else "-" for h in hits)
             n_hit = sum(h is not None for h in hits)
