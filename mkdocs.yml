@@ -81,6 +81,7 @@ nav:
           - results/ppo_parity: results/files/ppo-parity.md
           - results/isaac_headline: results/files/isaac-headline.md
           - results/headline/hopper: results/files/headline-hopper.md
+          - results/headline_8f6ad65/hopper: results/files/headline-hopper-8f6ad65.md
           - results/headline_pilot_1m: results/files/headline-pilot-1m.md
           - results/mujoco_headline: results/files/mujoco-headline.md
           - results/mujoco: results/files/mujoco.md
