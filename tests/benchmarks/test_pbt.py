@@ -16,20 +16,10 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from morse.benchmarks.pbt import (
-    FACTORS,
-    RESAMPLE,
-    SWEEP_FILE,
-    ClipWeights,
-    _claim,
-    member_config,
-    mutations,
-    open_member,
-    population_curve,
-    save_member,
-    state_digest,
-    sweep_row,
-)
+from morse.benchmarks.pbt import SWEEP_FILE, _claim
+from morse.benchmarks.pbt_member import member_config, open_member, save_member, state_digest
+from morse.benchmarks.pbt_report import population_curve, sweep_row
+from morse.benchmarks.pbt_scheduler import FACTORS, RESAMPLE, ClipWeights, mutations
 from morse.benchmarks.speed import first_crossing
 from morse.cli import main
 
@@ -296,7 +286,7 @@ def test_an_interrupted_sweep_resumes_to_the_uninterrupted_row(tmp_path, ray_clu
 
 
 def test_the_report_pairs_every_method_with_morse_at_the_sweeps_budget():
-    from morse.benchmarks.pbt import LABEL, paired_sections
+    from morse.benchmarks.pbt_report import LABEL, paired_sections
 
     def run(method, seed, steps, success, hit):
         return {"env": "hopper", "level": "hard", "method": method, "seed": seed, "env_steps": steps,
