@@ -340,10 +340,10 @@ class QuadcopterEnvs(VecEnv):
 
 
 #: The criteria calibrated by ``morse experiment isaac --calibrate`` (results/calibration_isaac/): the
-#: 95th percentiles of the Oracle's deterministic episodes after 2.4M env steps.
-CRITERIA = Criteria(distance=1.6, lin_vel=11.0, ang_vel=250.0)
-#: Env steps per run: the calibration's length, 1.8x the Oracle's steps to 80 % success (1.32M; 0.91 at
-#: 2.4M).
+#: 95th percentiles of the deterministic episodes of the Oracle's final policies (2.4M env steps) on the
+#: held-out seeds 100-102, pooled.
+CRITERIA = Criteria(distance=1.7, lin_vel=11.0, ang_vel=270.0)
+#: Env steps per run: the calibration's length, 2.2x the slowest seed's steps to 80 % success (1.08M).
 BUDGET = 2_400_000
 
 #: Weight boxes of the two levels (as the MuJoCo tasks': the paper's Easy and Hard).
