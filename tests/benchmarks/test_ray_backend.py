@@ -264,3 +264,10 @@ def test_an_unreachable_cluster_is_named(ray_cluster):
     finally:
         ray_cluster.shutdown()
         ray_cluster.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+
+
+@needs_ray
+def test_local_workers_are_not_forked_from_a_ray_driver(ray_cluster):
+    from morse.utils.procs import default_start_method
+
+    assert default_start_method() == "forkserver"  # fork would copy Ray's running threads' locks

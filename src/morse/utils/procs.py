@@ -66,8 +66,16 @@ def _child(fn: Callable[[Any], Any], job: Any, conn: Connection) -> None:
 
 
 def default_start_method() -> str:
-    """``fork`` on Linux (runtime-registered tasks and closures reach the worker), ``spawn`` elsewhere."""
-    return "fork" if sys.platform.startswith("linux") else "spawn"
+    """``fork`` on Linux (runtime-registered tasks and closures reach the worker), ``spawn`` elsewhere; and
+    ``forkserver`` while this process is a Ray driver: forking a process that runs Ray's threads can leave
+    the child with a lock held or crash it (a local worker started by fork beside a Ray cluster died of
+    SIGSEGV in the Ray backend's test)."""
+    if not sys.platform.startswith("linux"):
+        return "spawn"
+    ray = sys.modules.get("ray")
+    if ray is not None and getattr(ray, "is_initialized", lambda: False)():
+        return "forkserver"
+    return "fork"
 
 
 def imap_processes(
