@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 
 from morse.tasks.task import Task
+from morse.trainer.config import TrainConfig
 
 STEPS = 20
 GOAL = 0.8
@@ -42,4 +43,21 @@ def pointmass_task(bounds: tuple[float, float] = (0.0, 1.0)) -> Task:
         bounds=bounds,
         oracle={"task": 0.0, "forward": 1.0, "ctrl": 0.02},
         defaults={"algo": "ppo", "n_envs": 16, "n_steps": 40, "episode_steps": STEPS},
+    )
+
+
+def pointmass_midtraining_config(epochs: int) -> TrainConfig:
+    """A constant-weight PPO run on the point mass, ``epochs`` epochs long, with a small actor: the
+    hypergradient benchmarks take their batches from it mid-training."""
+    return TrainConfig(
+        task="pointmass",
+        method="constant",
+        algo="ppo",
+        seed=1,
+        n_envs=16,
+        n_steps=40,
+        total_steps=16 * 40 * epochs,
+        eval_episodes=0,
+        init_weights={"task": 0.5, "forward": 0.4, "ctrl": 0.04},
+        learner={"hidden": [16], "batch_size": 160, "n_epochs": 4},
     )

@@ -6,26 +6,14 @@ import argparse
 import json
 
 import pytest
-from tests.pointmass import pointmass_task
+from tests.pointmass import pointmass_midtraining_config, pointmass_task
 
 from morse.benchmarks import estimators
-from morse.trainer.config import TrainConfig
 
 
 @pytest.fixture(scope="module")
 def rows() -> list[dict]:
-    cfg = TrainConfig(
-        task="pointmass",
-        method="constant",
-        algo="ppo",
-        seed=1,
-        n_envs=16,
-        n_steps=40,
-        total_steps=16 * 40 * 14,
-        eval_episodes=0,
-        init_weights={"task": 0.5, "forward": 0.4, "ctrl": 0.04},
-        learner={"hidden": [16], "batch_size": 160, "n_epochs": 4},
-    )
+    cfg = pointmass_midtraining_config(14)
     return estimators.measure(
         cfg, warmup_epochs=12, batches=2, unroll_steps=(1, 3), eps=0.02, task=pointmass_task()
     )

@@ -5,27 +5,15 @@ from __future__ import annotations
 import json
 
 import pytest
-from tests.pointmass import pointmass_task
+from tests.pointmass import pointmass_midtraining_config, pointmass_task
 
 from morse.benchmarks.lookahead import measure, summarise
 from morse.cli import main
-from morse.trainer.config import TrainConfig
 
 
 @pytest.fixture(scope="module")
 def rows() -> list[dict]:
-    cfg = TrainConfig(
-        task="pointmass",
-        method="constant",
-        algo="ppo",
-        seed=1,
-        n_envs=16,
-        n_steps=40,
-        total_steps=16 * 40 * 24,
-        eval_episodes=0,
-        init_weights={"task": 0.5, "forward": 0.4, "ctrl": 0.04},
-        learner={"hidden": [16], "batch_size": 160, "n_epochs": 4},
-    )
+    cfg = pointmass_midtraining_config(24)
     return measure(cfg, warmup_epochs=20, batches=4, eps=0.02, task=pointmass_task())
 
 
