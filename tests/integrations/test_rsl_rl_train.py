@@ -103,3 +103,14 @@ def test_the_task_env_reports_success_on_the_step_that_ends_an_episode():
         assert bool((comps[:, 0] == 1.0).all()) == (t == 19)  # x > 0.8 after 20 full pushes
     assert bool(extras["time_outs"].all()) and env.take_ended() == [True] * 4
     env.close()
+
+
+def test_a_run_of_our_ppo_is_not_resumed_as_an_rsl_rl_run(tmp_path):
+    from morse.trainer.api import run_training
+
+    cfg = config(method="constant", total_steps=640 * 2, init_weights={"forward": 1.0})
+    run_training(cfg, tmp_path, task=pointmass_task(), progress=False)
+    before = (tmp_path / "metrics.jsonl").read_text()
+    with pytest.raises(ValueError, match="a run of --algo ppo, not of --algo rsl-rl"):
+        train_rsl_rl(cfg, tmp_path, pointmass_task(), resume=True)
+    assert (tmp_path / "metrics.jsonl").read_text() == before and not (tmp_path / RUNNER_FILE).exists()

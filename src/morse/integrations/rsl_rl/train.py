@@ -127,9 +127,14 @@ def train_rsl_rl(
         stop_after_iterations: Stop (with a checkpoint, no summary) after this many iterations of this call.
 
     Raises:
-        ValueError: A resume under another config or code hash.
+        ValueError: A resume under another config or code hash, or of a run that ``--algo rsl-rl`` did not
+            make.
     """
     torch.set_num_threads(1)
+    if resume and Path(out, "config.json").is_file() and not is_rsl_rl_run(out):
+        raise ValueError(
+            f"--resume {out}: a run of --algo {cfg.algo}, not of --algo rsl-rl; resume it without --algo"
+        )
     task = task if task is not None else make_task(cfg.task, **cfg.task_kwargs)
     run, made_by = RunDir(out), {**provenance.current(), "versions": provenance.package_versions()}
     train_cfg = runner_config(cfg, task)
