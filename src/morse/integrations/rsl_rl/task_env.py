@@ -14,6 +14,7 @@ the terms weighted by the task's Oracle where it has one, else their plain sum.
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -66,12 +67,15 @@ class TaskVecEnv(VecEnv):
         weights = [1.0] * len(self.term_names) if oracle is None else [oracle[n] for n in self.term_names]
         self._log_weights = torch.tensor(weights, dtype=torch.float32, device=self.device)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-        self._ended: list[bool] = []  # successes of the episodes ended since the last take_ended()
+        # Successes of the episodes ended since the last take_ended() (bounded: a runner that never takes
+        # them must not grow it without end).
+        self._ended: deque[bool] = deque(maxlen=1_000_000)
         self._obs = self.env.reset(first_reset_seeds(seed, self.num_envs)).to(self.device)
 
     def take_ended(self) -> list[bool]:
         """Successes of the episodes that ended since the last call (for the run's metrics rows)."""
-        out, self._ended = self._ended, []
+        out = list(self._ended)
+        self._ended.clear()
         return out
 
     def configured_weights(self) -> dict[str, float] | None:
