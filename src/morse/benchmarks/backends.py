@@ -64,8 +64,9 @@ class Backend(Protocol):
 
 @dataclass(frozen=True)
 class LocalBackend:
-    """Fresh forked processes on this machine (:func:`morse.utils.procs.imap_processes`). A fork runs the
-    driver's own code, so ``expect`` holds by construction."""
+    """Fresh processes on this machine (:func:`morse.utils.procs.imap_processes`: forked, or started by a
+    fork server while this process is a Ray driver). Both run this checkout's code, so ``expect`` is not
+    checked here."""
 
     name: str = "local"
 
