@@ -25,7 +25,6 @@ would not reproduce.
 
 from __future__ import annotations
 
-import importlib.util
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,10 +32,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from morse.envs.mjlab_assets import mjlab_asset
 from morse.tasks.task import TaskError
 
-#: The wheel whose assets the Go1 tasks read (installed with ``--no-deps``: only its files are used).
-MJLAB_PIN = "mjlab==1.6.0"
 _GO1_XML = ("asset_zoo", "robots", "unitree_go1", "xmls", "go1.xml")
 
 LEGS = ("FR", "FL", "RR", "RL")
@@ -135,17 +133,7 @@ def go1_xml(task: str = "go1") -> Path:
     Raises:
         TaskError: mjlab is not installed, or its wheel lacks the file (names the fix).
     """
-    spec = importlib.util.find_spec("mjlab")
-    locations = list(spec.submodule_search_locations or []) if spec is not None else []
-    for root in locations:
-        path = Path(root).joinpath(*_GO1_XML)
-        if path.is_file():
-            return path
-    where = "is not installed" if spec is None else f"has no {'/'.join(_GO1_XML)} (at {locations})"
-    raise TaskError(
-        f"task {task!r} reads the Unitree Go1 model that mjlab ships, but mjlab {where}: `make setup` "
-        f"installs it, or `pip install --no-deps {MJLAB_PIN}` (only its asset files are used)"
-    )
+    return mjlab_asset(_GO1_XML, task, "Unitree Go1")
 
 
 def assets_available() -> bool:

@@ -29,6 +29,8 @@ _BUILTIN: dict[str, tuple[str, str, dict[str, Any], str | None]] = {
     "quadcopter": ("morse.envs.quadcopter", "quadcopter_task", {}, None),
     "go1-2obj": ("morse.envs.go1", "go1_task", {"n_obj": 2}, "mujoco"),
     "go1-9obj": ("morse.envs.go1", "go1_task", {"n_obj": 9}, "mujoco"),
+    "reach": ("morse.envs.yam_tasks", "yam_task", {"task": "reach"}, "mujoco"),
+    "lift": ("morse.envs.yam_tasks", "yam_task", {"task": "lift"}, "mujoco"),
 }
 
 

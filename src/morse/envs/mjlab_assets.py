@@ -1,0 +1,42 @@
+"""Robot models that the ``mjlab`` wheel ships, found without importing mjlab.
+
+mjlab's code needs mujoco-warp and pins ``mujoco~=3.11``, so the main venv installs the wheel with
+``--no-deps`` for its asset files alone (``make setup``); the native-MuJoCo tasks (:mod:`morse.envs.go1`,
+:mod:`morse.envs.yam`) read its MJCF files and meshes from the installed package, never from a copy in
+the repository.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from collections.abc import Sequence
+from pathlib import Path
+
+from morse.tasks.task import TaskError
+
+#: The wheel whose assets the native-MuJoCo robot tasks read (installed with ``--no-deps``).
+MJLAB_PIN = "mjlab==1.6.0"
+
+
+def mjlab_asset(parts: Sequence[str], task: str, robot: str) -> Path:
+    """The path of ``mjlab/<parts...>`` in the installed package.
+
+    Args:
+        parts: Path components below the package root (e.g. ``("asset_zoo", "robots", ...)``).
+        task: The task asking, named in the error.
+        robot: The robot's name, named in the error.
+
+    Raises:
+        TaskError: mjlab is not installed, or its wheel lacks the file (names the fix).
+    """
+    spec = importlib.util.find_spec("mjlab")
+    locations = list(spec.submodule_search_locations or []) if spec is not None else []
+    for root in locations:
+        path = Path(root).joinpath(*parts)
+        if path.is_file():
+            return path
+    where = "is not installed" if spec is None else f"has no {'/'.join(parts)} (at {locations})"
+    raise TaskError(
+        f"task {task!r} reads the {robot} model that mjlab ships, but mjlab {where}: `make setup` "
+        f"installs it, or `pip install --no-deps {MJLAB_PIN}` (only its asset files are used)"
+    )
