@@ -93,6 +93,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ),
     ("bench", "throughput", "morse.benchmarks.ppo_reference:throughput", "env steps/s: SB3, our PPO, MORSE"),
     ("bench", "overhead", "morse.benchmarks.ppo_reference:overhead", "outer-loop cost on cartpole-mo"),
+    (
+        "bench",
+        "rsl-rl-overhead",
+        "morse.benchmarks.rsl_rl_overhead",
+        "MorsePPO's cost over rsl-rl's own PPO in one OnPolicyRunner (interleaved rounds)",
+    ),
 ]
 
 
