@@ -276,3 +276,18 @@ def test_an_env_that_cannot_be_saved_restarts_its_episodes_on_resume_and_says_so
         False,
         False,
     ]
+
+
+def test_morse_bo_jumps_to_the_gaussian_process_pick_of_the_visited_weights():
+    from morse.outer.samplers import BOSampler
+    from morse.trainer.trainer import Trainer
+
+    pytest.importorskip("sklearn")
+    kw = dict(total_steps=20_000, seed=1, eval_episodes=1, explore_every=2)
+    res = train("cartpole-mo", method="morse-bo", **kw)
+    plain = train("cartpole-mo", method="morse", **kw)
+    jumps = [r for r in res.history if r["event"] == "jump"]
+    assert len(jumps) >= 2  # from the second jump on, the GP has two visited points to fit
+    explorer = Trainer(TrainConfig(task="cartpole-mo", method="morse-bo", total_steps=1000, seed=1)).explorer
+    assert isinstance(explorer.sampler, BOSampler)
+    assert [r["weights"] for r in res.history] != [r["weights"] for r in plain.history]

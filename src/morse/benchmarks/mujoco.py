@@ -39,6 +39,7 @@ LABELS = {
     "wo/ Novelty Metric": "morse-no-novelty",
     "wo/ Reset Policy": "morse-no-policy-reset",
     "MORSE (no wait)": "morse-no-wait",  # ours minus the inner-convergence gate (not in the paper)
+    "MORSE (BO sampler)": "morse-bo",  # jumps chosen by GP expected improvement (App. A.3's BO sampler)
 }
 ENVS = ("halfcheetah", "hopper", "walker2d")
 #: The paper's Isaac Sim tasks as shipped here (vectorised, ``Task.make_vec_env``, with calibratable criteria:

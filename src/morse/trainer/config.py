@@ -17,6 +17,7 @@ METHODS = (
     "morse-no-novelty",
     "morse-no-policy-reset",
     "morse-no-wait",
+    "morse-bo",
     "oracle",
 )
 ALGOS = ("reinforce", "ppo")
@@ -68,6 +69,7 @@ def method_spec(method: str) -> MethodSpec:
         "morse-no-novelty": MethodSpec(gradient=True, explorer="morse", sampler="random"),
         "morse-no-policy-reset": MethodSpec(gradient=True, explorer="morse", reset_policy=False),
         "morse-no-wait": MethodSpec(gradient=True, explorer="morse", wait=False),
+        "morse-bo": MethodSpec(gradient=True, explorer="morse", sampler="bo"),
     }
     if method not in specs:
         raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(METHODS)}")
