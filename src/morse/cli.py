@@ -51,6 +51,12 @@ _COMMANDS: list[tuple[str, str | None, str, str]] = [
     ),
     (
         "experiment",
+        "sensitivity",
+        "morse.benchmarks.sensitivity",
+        "MORSE's success as the outer lr or T_explore is scaled (the paper's sensitivity figures)",
+    ),
+    (
+        "experiment",
         "compare",
         "morse.benchmarks.compare",
         "one setting against its baseline, seed by seed, across two results files",
