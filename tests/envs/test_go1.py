@@ -18,8 +18,9 @@ pytest.importorskip("mujoco")
 import mujoco
 
 from morse.envs import go1_model
-from morse.envs.go1 import Criteria, Go1Envs, Go1Params, go1_task, oracle
+from morse.envs.go1 import Criteria, Go1Envs, Go1Params
 from morse.envs.go1_model import JOINT_NAMES, assets_available, build_model, default_joint_pos, go1_xml
+from morse.envs.go1_tasks import go1_task, oracle
 from morse.envs.go1_terms import (
     TERMS_9OBJ,
     AirTime,

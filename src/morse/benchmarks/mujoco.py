@@ -44,7 +44,7 @@ LABELS = {
 ENVS = ("halfcheetah", "hopper", "walker2d")
 #: The paper's Isaac Sim tasks as shipped here (vectorised, ``Task.make_vec_env``, with calibratable criteria:
 #: :mod:`morse.benchmarks.vec_calibration`).
-ISAAC_ENVS = ("quadcopter", "go1-2obj", "go1-9obj", "reach", "lift")
+ISAAC_ENVS = ("quadcopter", "go1-2obj", "go1-9obj", "go1-13obj", "reach", "lift")
 
 
 def add_arguments(

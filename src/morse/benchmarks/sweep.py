@@ -31,6 +31,7 @@ import numpy as np
 
 from morse.benchmarks.backends import add_backend_arguments, backend_from_args, driver_expect
 from morse.benchmarks.experiment import check_append, curve_rows, load_results, merge_row, resumable
+from morse.benchmarks.mujoco import ENVS, ISAAC_ENVS
 from morse.benchmarks.speed import first_crossing
 from morse.trainer.config import TrainConfig
 from morse.utils import provenance
@@ -57,7 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="tpe: Optuna TPE, one PPO run per trial; pbt: Ray Tune's Population Based Training over a "
         "population of PPO runs (morse.benchmarks.pbt; the ray extra)",
     )
-    p.add_argument("--env", default="hopper", choices=["halfcheetah", "hopper", "walker2d"])
+    p.add_argument("--env", default="hopper", choices=[*ENVS, *ISAAC_ENVS])
     p.add_argument("--level", default="hard", choices=["easy", "hard"])
     p.add_argument("--seeds", type=int, default=3, help="independent sweeps (sampler and PPO seed)")
     p.add_argument("--trials", type=int, default=None, help="tpe: trials per sweep (default 4)")

@@ -32,7 +32,7 @@ Success (:class:`Criteria`): the episode survives to the time limit, its mean xy
 ``mean_t |v*_xy - v_xy|`` (m/s) stays below ``tracking_error`` and its summed action rate
 ``sum_t |a_t - a_{t-1}|^2`` below ``action_rate`` (the paper's "L2 tracking error < 0.22" and "L2 action rate
 < 40": a mean velocity error, as Isaac Lab's ``error_vel_xy`` metric, and a sum of the table's raw penalty,
-0.16 per step over 250 steps; see :data:`CRITERIA`).
+0.16 per step over 250 steps; see :data:`morse.envs.go1_tasks.CRITERIA`).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -55,10 +55,8 @@ from morse.envs.go1_model import (
     default_joint_pos,
     drive_of,
     foot_contact_adr,
-    go1_xml,
 )
 from morse.envs.go1_terms import (
-    ISAAC_SCALES,
     TERMS_2OBJ,
     TERMS_9OBJ,
     AirTime,
@@ -72,7 +70,6 @@ from morse.envs.go1_terms import (
     raw_terms,
     tracking_error,
 )
-from morse.tasks.task import Task, TaskError
 from morse.tasks.vec_env import EpisodeSums, VecEnv, VecStep
 
 TERMS = {2: TERMS_2OBJ, 9: TERMS_9OBJ}
@@ -142,6 +139,8 @@ class Go1Envs(VecEnv):
     """
 
     obs_dim = 48
+    #: The term sets this class steps, by ``n_obj``.
+    TERMS: ClassVar[dict[int, tuple[str, ...]]] = TERMS
 
     def __init__(
         self,
@@ -154,15 +153,15 @@ class Go1Envs(VecEnv):
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"go1: num_envs must be >= 1, got {num_envs}")
-        if n_obj not in TERMS:
-            raise ValueError(f"go1: n_obj must be one of {sorted(TERMS)}, got {n_obj}")
+        if n_obj not in self.TERMS:
+            raise ValueError(f"go1: n_obj must be one of {sorted(self.TERMS)}, got {n_obj}")
         self.num_envs, self.device = num_envs, torch.device(device)
         self.p = params or Go1Params()
         self.criteria = criteria or Criteria()
-        self.term_names = TERMS[n_obj]
+        self.term_names = self.TERMS[n_obj]
         self.max_episode_steps = self.p.episode_steps
         self.action_space = gym.spaces.Box(-self.p.action_clip, self.p.action_clip, (12,), np.float32)
-        self.model = build_model(self.p.sim, f"go1-{n_obj}obj")
+        self.model = self._build_model(f"go1-{n_obj}obj")
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.default_pos = default_joint_pos()
         self.action_scale = np.array([drive_of(n).action_scale for n in JOINT_NAMES])
@@ -192,6 +191,9 @@ class Go1Envs(VecEnv):
         self.ended_action_rate = torch.zeros(n, dtype=torch.float64, device=self.device)
         self.rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(n)]
         self._restart(np.arange(n))
+
+    def _build_model(self, task: str) -> mujoco.MjModel:
+        return build_model(self.p.sim, task)
 
     # -- resets ---------------------------------------------------------------------------------------------
 
@@ -243,7 +245,25 @@ class Go1Envs(VecEnv):
                 found[i, k] = contact  # computed by the step's forward pass, as mjlab's sensors
             self.qpos[i], self.qvel[i], self.qacc[i], self.torque[i] = qpos, qvel, qacc, force
             bad[i] = warnings[_BAD_STATE].any()  # zeroed by every reset (mj_resetData)
+            self._after_physics(i, d)
         return bad
+
+    def _after_physics(self, i: int, d: mujoco.MjData) -> None:
+        """Read what a subclass's terms need from env ``i`` after its physics steps (none here)."""
+
+    def _update_air(self) -> None:
+        """Fold the control step's physics-step foot contacts into the air timers."""
+        for k in range(self.p.decimation):
+            self.air.update(self._found[:, k] > 0, self.p.sim.timestep)
+
+    def _raw_terms(self, a: np.ndarray) -> dict[str, np.ndarray]:
+        """The raw terms ``[N]`` each (before ``dt``) of the step that took action ``a`` ``[N, 12]``."""
+        self._update_air()
+        cmd = self.commands.vel
+        air = air_time_reward(self.air, cmd, self.p.dt, self.p.terms)
+        return raw_terms(
+            self.qpos, self.qvel, self.qacc, self.torque, a, self.prev_action, cmd, air, self.p.terms
+        )
 
     def _observe(self, idx: np.ndarray | slice = slice(None)) -> np.ndarray:
         return observe(
@@ -267,15 +287,12 @@ class Go1Envs(VecEnv):
         a = np.clip(actions.detach().to("cpu", torch.float64).numpy(), -p.action_clip, p.action_clip)
         self.prev_action, self.action = self.action, a
         unstable = self._simulate(self.default_pos + self.action_scale * a)
-        for k in range(p.decimation):
-            self.air.update(self._found[:, k] > 0, p.sim.timestep)
+        raw = self._raw_terms(a)
         cmd = self.commands.vel
-        air = air_time_reward(self.air, cmd, p.dt, p.terms)
-        raw = raw_terms(self.qpos, self.qvel, self.qacc, self.torque, a, self.prev_action, cmd, air, p.terms)
         terms = np.stack([raw[n] for n in self.term_names], axis=1) * p.dt
         terms[unstable] = 0.0  # the state after MuJoCo's reset belongs to no episode
         self.err_sum += tracking_error(self.qpos, self.qvel, cmd)
-        self.rate_sum -= raw["action_rate"]
+        self.rate_sum += np.sum((a - self.prev_action) ** 2, axis=1)
         # mjlab's bad_orientation: the angle between gravity and the trunk's -z axis.
         fell = np.arccos(np.clip(-projected_gravity(self.qpos[:, 3:7])[:, 2], -1.0, 1.0)) > self._fell_angle
         terminated = fell | unstable
@@ -363,85 +380,3 @@ class Go1Envs(VecEnv):
         for g, s in zip(self.rngs, state["rngs"], strict=True):
             g.bit_generator.state = s
         self.unstable_resets = int(state["unstable_resets"])
-
-
-#: The paper's criteria (``tab:definition``, both A1 rows), read as :class:`Criteria` (module docstring).
-TABLE_CRITERIA = Criteria(tracking_error=0.22, action_rate=40.0)
-#: The criteria in use, per task. PLACEHOLDERS (the table's) until ``morse experiment isaac --calibrate``
-#: calibrates them by the paper's protocol (deterministic evaluation of the trained Oracle).
-CRITERIA = {2: TABLE_CRITERIA, 9: TABLE_CRITERIA}
-#: Env steps per run. PLACEHOLDER until the calibration measures the Oracle's steps to 80 % success.
-BUDGET = 10_000_000
-
-#: Weight boxes of the two levels (as the other tasks': the paper's Easy and Hard).
-LEVELS = {"easy": (0.0, 1.0), "hard": (-1.0, 1.0)}
-
-
-def oracle(n_obj: int) -> dict[str, float]:
-    """The table's weights (Isaac Lab's A1 scales) divided by their largest, so that they fit both boxes with
-    their ratios kept (2obj: by 1.5, 9obj: by 2.5); the terms carry the penalties' signs."""
-    names = TERMS[n_obj]
-    top = max(ISAAC_SCALES[n] for n in names)
-    return {n: ISAAC_SCALES[n] / top for n in names}
-
-
-def go1_task(
-    n_obj: int = 2, level: str = "easy", criteria: Criteria | None = None, num_envs: int = 50
-) -> Task:
-    """The paper's Unitree-A1-2obj / -9obj on mjlab's Go1: track velocity commands for 250 steps.
-
-    Training defaults follow the paper's Isaac settings (App. A, ``tab:hyperparameter``): 50 parallel envs,
-    lr 1e-3 adapted to a KL of 0.01, value coefficient 1.0, entropy 0.01, 20 PPO epochs per batch of 24
-    steps (rsl-rl's), a weight step every 20 epochs and an exploration check every 250.
-
-    Args:
-        n_obj: 2 or 9.
-        level: ``"easy"`` (weights in ``[0, 1]``) or ``"hard"`` (``[-1, 1]``).
-        criteria: The success test (default :data:`CRITERIA` of ``n_obj``).
-        num_envs: The default ``n_envs`` of a run.
-
-    Raises:
-        TaskError: Unknown ``n_obj`` or level, or the Go1 model is not installed (names the fix).
-    """
-    name = f"go1-{n_obj}obj"
-    if n_obj not in TERMS:
-        raise TaskError(f"task 'go1': n_obj must be 2 or 9, got {n_obj!r}")
-    if level not in LEVELS:
-        raise TaskError(f"task {name!r}: unknown level {level!r}; valid levels: {', '.join(LEVELS)}")
-    go1_xml(name)  # fail now, naming the fix, rather than at the first env
-    crit = criteria or CRITERIA[n_obj]
-    p = Go1Params()
-
-    def make_vec_env(n: int, seed: int, device: str) -> Go1Envs:
-        return Go1Envs(n, seed, device, n_obj=n_obj, criteria=crit)
-
-    return Task(
-        name=f"{name}-{level}",
-        make_vec_env=make_vec_env,
-        terms=TERMS[n_obj],
-        bounds=LEVELS[level],
-        oracle=oracle(n_obj),
-        description=(
-            f"mjlab's Unitree Go1 tracking velocity commands, {n_obj} Isaac Lab A1 terms, {p.episode_steps} "
-            f"steps: survive, mean |v*_xy - v_xy| < {crit.tracking_error} m/s, sum |a_t - a_t-1|^2 < "
-            f"{crit.action_rate}"
-        ),
-        defaults={
-            "algo": "ppo",
-            "n_envs": num_envs,
-            "n_steps": 24,
-            "grad_every": 20,
-            "explore_every": 250,
-            "episode_steps": p.episode_steps,
-            "total_steps": BUDGET,
-            # App. A (Isaac): adaptive lr with KL 0.01, value coefficient 1.0, entropy 0.01; 4 minibatches.
-            "ppo_config": {
-                "n_epochs": 20,
-                "lr": 1e-3,
-                "batch_size": 300,
-                "desired_kl": 0.01,
-                "vf_coef": 1.0,
-                "ent_coef": 0.01,
-            },
-        },
-    )

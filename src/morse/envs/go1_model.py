@@ -184,8 +184,12 @@ def _add_actuators(spec: mujoco.MjSpec) -> None:
         spec.joint(name).armature = drive.armature
 
 
-def build_model(options: SimOptions | None = None, task: str = "go1") -> mujoco.MjModel:
-    """Compile mjlab's Go1 with its actuators, collisions, floor, foot contact sensors and solver options.
+def build_model(
+    options: SimOptions | None = None, task: str = "go1", foot_forces: bool = False
+) -> mujoco.MjModel:
+    """Compile mjlab's Go1 with its actuators, collisions, floor, foot contact sensors and solver options;
+    with ``foot_forces``, also each foot's net contact force against the ground (``<leg>_foot_force``, 3
+    values each, as mjlab's ``feet_ground_contact`` ``force`` field).
 
     Raises:
         TaskError: The model is not installed (see :func:`go1_xml`).
@@ -208,6 +212,17 @@ def build_model(options: SimOptions | None = None, task: str = "go1") -> mujoco.
             refname="terrain",
             intprm=[1, 3, 1],
         )
+    for leg, geom in zip(LEGS, FOOT_GEOMS, strict=True):
+        if foot_forces:  # after the contact sensors, which stay adjacent
+            spec.add_sensor(
+                name=f"{leg}_foot_force",
+                type=mujoco.mjtSensor.mjSENS_CONTACT,
+                objtype=mujoco.mjtObj.mjOBJ_GEOM,
+                objname=geom,
+                reftype=mujoco.mjtObj.mjOBJ_BODY,
+                refname="terrain",
+                intprm=[2, 3, 1],
+            )
     o = spec.option
     o.timestep = opt.timestep
     o.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST

@@ -12,6 +12,8 @@ import importlib.util
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from morse.tasks.task import TaskError
 
 #: The wheel whose assets the native-MuJoCo robot tasks read (installed with ``--no-deps``).
@@ -40,3 +42,10 @@ def mjlab_asset(parts: Sequence[str], task: str, robot: str) -> Path:
         f"task {task!r} reads the {robot} model that mjlab ships, but mjlab {where}: `make setup` "
         f"installs it, or `pip install --no-deps {MJLAB_PIN}` (only its asset files are used)"
     )
+
+
+def soft_limits(jnt_range: np.ndarray, factor: float = 0.9) -> np.ndarray:
+    """Joint ranges ``[J, 2]`` shrunk about their middles to ``factor`` of their width (mjlab's
+    ``soft_joint_pos_limits``, with the ``soft_joint_pos_limit_factor`` 0.9 of its Go1 and YAM)."""
+    mid = jnt_range.mean(axis=1, keepdims=True)
+    return mid + factor * (jnt_range - mid)

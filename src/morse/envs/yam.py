@@ -44,6 +44,7 @@ import mujoco
 import numpy as np
 import torch
 
+from morse.envs.mjlab_assets import soft_limits
 from morse.envs.yam_model import ARM_JOINTS, GRASP_SITE, GRIPPER_JOINT, build_model, drive_of, home_qpos
 from morse.envs.yam_terms import (
     LIFT_TERMS,
@@ -54,7 +55,6 @@ from morse.envs.yam_terms import (
     lift_terms,
     reach_observation,
     reach_terms,
-    soft_limits,
     yaw_quat,
 )
 from morse.tasks.vec_env import EpisodeSums, VecEnv, VecStep

@@ -136,12 +136,6 @@ class GoalParams:
     goal_z: tuple[float, float] = (0.2, 0.4)
 
 
-def soft_limits(jnt_range: np.ndarray, factor: float = 0.9) -> np.ndarray:
-    """Joint ranges ``[J, 2]`` shrunk about their middles to ``factor`` of their width."""
-    mid = jnt_range.mean(axis=1, keepdims=True)
-    return mid + factor * (jnt_range - mid)
-
-
 def yaw_quat(yaw: float) -> np.ndarray:
     """The unit quaternion ``[4]`` of a rotation by ``yaw`` about z."""
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])

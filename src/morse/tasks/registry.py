@@ -27,8 +27,9 @@ _BUILTIN: dict[str, tuple[str, str, dict[str, Any], str | None]] = {
     "walker2d": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "walker2d"}, "mujoco"),
     "halfcheetah": ("morse.envs.mujoco_tasks", "mujoco_task", {"name": "halfcheetah"}, "mujoco"),
     "quadcopter": ("morse.envs.quadcopter", "quadcopter_task", {}, None),
-    "go1-2obj": ("morse.envs.go1", "go1_task", {"n_obj": 2}, "mujoco"),
-    "go1-9obj": ("morse.envs.go1", "go1_task", {"n_obj": 9}, "mujoco"),
+    "go1-2obj": ("morse.envs.go1_tasks", "go1_task", {"n_obj": 2}, "mujoco"),
+    "go1-9obj": ("morse.envs.go1_tasks", "go1_task", {"n_obj": 9}, "mujoco"),
+    "go1-13obj": ("morse.envs.go1_tasks", "go1_task", {"n_obj": 13}, "mujoco"),
     "reach": ("morse.envs.yam_tasks", "yam_task", {"task": "reach"}, "mujoco"),
     "lift": ("morse.envs.yam_tasks", "yam_task", {"task": "lift"}, "mujoco"),
 }
