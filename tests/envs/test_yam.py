@@ -191,5 +191,7 @@ def test_the_registered_tasks_carry_isaac_labs_weights_and_the_papers_schedule()
     assert (lift.defaults["grad_every"], lift.defaults["explore_every"]) == (50, 500)
     with pytest.raises(TaskError, match="LiftCriteria"):
         yam_task("lift", criteria=ReachCriteria())
+    with pytest.raises(ValueError, match="criteria must be a ReachCriteria"):
+        YamEnvs(1, task="reach", criteria=LiftCriteria())
     with pytest.raises(TaskError, match="unknown level 'medium'"):
         yam_task("reach", level="medium")

@@ -35,6 +35,7 @@ seed for the first episodes), so an episode is a function of its seed and the po
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -138,7 +139,10 @@ class YamEnvs(VecEnv):
         self.task, self.num_envs, self.device = task, num_envs, torch.device(device)
         self.p = params or YamParams()
         self.lift = task == "lift"
-        self.criteria = criteria or (LiftCriteria() if self.lift else ReachCriteria())
+        kind = LiftCriteria if self.lift else ReachCriteria
+        if criteria is not None and not isinstance(criteria, kind):
+            raise ValueError(f"yam {task}: criteria must be a {kind.__name__}, got {type(criteria).__name__}")
+        self.criteria = criteria or kind()
         self.term_names = LIFT_TERMS if self.lift else REACH_TERMS
         self.max_episode_steps = self.p.episode_steps
         self.model = build_model(self.lift, task)
@@ -165,8 +169,7 @@ class YamEnvs(VecEnv):
         self.ground_force = np.zeros(n)
         self.goal_pos, self.goal_quat = np.zeros((n, 3)), np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
         self.action, self.prev_action = np.zeros((n, self.n_act)), np.zeros((n, self.n_act))
-        fields = LiftCriteria.__dataclass_fields__ if self.lift else ReachCriteria.__dataclass_fields__
-        self._fields = tuple(fields)
+        self._fields = tuple(f.name for f in dataclasses.fields(kind))
         self.sums = np.zeros((n, len(self._fields)))
         self.episode = EpisodeSums(n, len(self.term_names), self.device)
         #: Episodes MuJoCo cut short by resetting an unstable simulation (ended as terminated).
