@@ -74,6 +74,7 @@ nav:
       - MuJoCo: results/mujoco.md
       - Isaac-half tasks: results/isaac.md
       - Opt-in settings: results/opt-in.md
+      - Appendix analyses: results/analyses.md
       - Committed reports:
           - results/synthetic: results/files/synthetic.md
           - results/synthetic_d9: results/files/synthetic-d9.md
