@@ -38,7 +38,6 @@ Success (:class:`Criteria`): the episode survives to the time limit, its mean xy
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -70,11 +69,10 @@ from morse.envs.go1_terms import (
     raw_terms,
     tracking_error,
 )
-from morse.tasks.vec_env import EpisodeSums, VecEnv, VecStep
+from morse.envs.mj_batch import BAD_STATE, MjBatch
+from morse.tasks.vec_env import EpisodeSums, VecStep
 
 TERMS = {2: TERMS_2OBJ, 9: TERMS_9OBJ}
-#: MuJoCo's warnings for a state it reset (bad qpos, qvel, qacc: adjacent in ``mjtWarning``).
-_BAD_STATE = slice(int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQACC) + 1)
 
 
 @dataclass(frozen=True)
@@ -123,7 +121,7 @@ class Criteria:
     action_rate: float = float("inf")
 
 
-class Go1Envs(VecEnv):
+class Go1Envs(MjBatch):
     """N Go1s on one :class:`mujoco.MjModel`, one :class:`mujoco.MjData` each, stepped together, resetting
     each episode as it ends (a :class:`~morse.tasks.vec_env.VecEnv`; see the module docstring). Its
     :class:`Criteria` are calibratable through :meth:`ended_criteria`
@@ -139,6 +137,7 @@ class Go1Envs(VecEnv):
     """
 
     obs_dim = 48
+    name = "go1"
     #: The term sets this class steps, by ``n_obj``.
     TERMS: ClassVar[dict[int, tuple[str, ...]]] = TERMS
 
@@ -167,7 +166,6 @@ class Go1Envs(VecEnv):
         self.action_scale = np.array([drive_of(n).action_scale for n in JOINT_NAMES])
         self._imu = np.array(IMU_POS)
         self._fell_angle = math.radians(self.p.fell_over_deg)
-        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         adr = foot_contact_adr(self.model)
         # Views into each MjData (their buffers never move): cheap per-env reads in the stepping loop.
         self._views = [
@@ -220,16 +218,6 @@ class Go1Envs(VecEnv):
         self.episode.restart(torch.as_tensor(idx, device=self.device))
         self.commands.update(idx, heading(self.qpos[idx, 3:7]))
 
-    def reset(self, seeds: Sequence[int], env_ids: Sequence[int] | None = None) -> torch.Tensor:
-        """Fresh episodes in ``env_ids`` (default all), the ``j``-th one drawn from ``seeds[j]``."""
-        ids = list(range(self.num_envs)) if env_ids is None else [int(i) for i in env_ids]
-        if len(seeds) != len(ids):
-            raise ValueError(f"go1: {len(seeds)} seeds for {len(ids)} envs")
-        for i, s in zip(ids, seeds, strict=True):
-            self.rngs[i] = np.random.default_rng(int(s))
-        self._restart(np.asarray(ids, dtype=np.int64))
-        return self._to_torch(self._observe(), torch.float32)
-
     # -- stepping -------------------------------------------------------------------------------------------
 
     def _simulate(self, target: np.ndarray) -> np.ndarray:
@@ -244,7 +232,7 @@ class Go1Envs(VecEnv):
                 step(m, d)
                 found[i, k] = contact  # computed by the step's forward pass, as mjlab's sensors
             self.qpos[i], self.qvel[i], self.qacc[i], self.torque[i] = qpos, qvel, qacc, force
-            bad[i] = warnings[_BAD_STATE].any()  # zeroed by every reset (mj_resetData)
+            bad[i] = warnings[BAD_STATE].any()  # zeroed by every reset (mj_resetData)
             self._after_physics(i, d)
         return bad
 
@@ -274,9 +262,6 @@ class Go1Envs(VecEnv):
             self.action[idx],
             self.commands.vel[idx],
         )
-
-    def _to_torch(self, x: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x)).to(device=self.device, dtype=dtype)
 
     @torch.no_grad()
     def step(self, actions: torch.Tensor) -> VecStep:
@@ -317,22 +302,7 @@ class Go1Envs(VecEnv):
         for i in live[self.commands.time_left[live] <= 0.0].tolist():
             self.commands.resample(i, self.rngs[i])
         self.commands.update(live, heading(self.qpos[live, 3:7]))
-        final_obs = self._observe()
-        obs = final_obs.copy()
-        ended = np.flatnonzero(done)
-        if len(ended):
-            self._restart(ended)
-            obs[ended] = self._observe(ended)
-        return VecStep(
-            obs=self._to_torch(obs, torch.float32),
-            final_obs=self._to_torch(final_obs, torch.float32),
-            terms=r,
-            terminated=self._to_torch(terminated, torch.bool),
-            truncated=self._to_torch(truncated, torch.bool),
-            success=self._to_torch(success, torch.bool),
-            length=length,
-            term_sums=term_sums,
-        )
+        return self._finish_step(r, terminated, truncated, success, length, term_sums)
 
     def ended_criteria(self) -> dict[str, torch.Tensor]:
         """The :class:`Criteria` statistics of the episodes that ended at the last step, ``[N]`` float64
@@ -345,12 +315,8 @@ class Go1Envs(VecEnv):
         """Everything :meth:`load_state_dict` needs to continue bit for bit: each MjData's integration state
         (``mjSTATE_INTEGRATION``: time, qpos, qvel, controls, solver warm start), actions, commands, air
         timers, criteria sums, episode sums and every env's generator."""
-        size = mujoco.mj_stateSize(self.model, self._state_spec)
-        mj = np.zeros((self.num_envs, size))
-        for i, d in enumerate(self.datas):
-            mujoco.mj_getState(self.model, d, mj[i], self._state_spec)
         return {
-            "mj": mj,
+            "mj": self._get_mj_states(),
             "action": self.action.copy(),
             "prev_action": self.prev_action.copy(),
             "commands": self.commands.state_dict(),
@@ -363,12 +329,8 @@ class Go1Envs(VecEnv):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if len(state["mj"]) != self.num_envs:
-            raise ValueError(f"go1: state of {len(state['mj'])} envs for {self.num_envs}")
+        self._set_mj_states(state["mj"])
         for i, d in enumerate(self.datas):
-            mujoco.mj_resetData(self.model, d)
-            mujoco.mj_setState(self.model, d, np.asarray(state["mj"][i], dtype=np.float64), self._state_spec)
-            mujoco.mj_forward(self.model, d)
             self.qpos[i], self.qvel[i] = d.qpos, d.qvel
         self.action = np.array(state["action"], dtype=np.float64)
         self.prev_action = np.array(state["prev_action"], dtype=np.float64)

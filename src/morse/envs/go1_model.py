@@ -32,7 +32,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from morse.envs.mjlab_assets import mjlab_asset
+from morse.envs.mjlab_assets import JointDrive, add_position_actuator, mjlab_asset
 from morse.tasks.task import TaskError
 
 _GO1_XML = ("asset_zoo", "robots", "unitree_go1", "xmls", "go1.xml")
@@ -52,28 +52,6 @@ NATURAL_FREQ = 10 * 2.0 * 3.1415926535
 DAMPING_RATIO = 2.0
 HIP_EFFORT = 23.7
 KNEE_EFFORT = 35.55
-
-
-@dataclass(frozen=True)
-class JointDrive:
-    """A joint's position actuator (mjlab's gains for its motor class).
-
-    Attributes:
-        armature: Reflected rotor inertia, kg m^2 (also the joint's armature).
-        stiffness: ``kp``, N m / rad.
-        damping: ``kv``, N m s / rad.
-        effort: Force limit, N m.
-        action_scale: Target offset per unit action, rad (mjlab: ``0.25 effort / kp``).
-    """
-
-    armature: float
-    stiffness: float
-    damping: float
-    effort: float
-
-    @property
-    def action_scale(self) -> float:
-        return 0.25 * self.effort / self.stiffness
 
 
 def _drive(gear: float, effort: float) -> JointDrive:
@@ -167,21 +145,21 @@ def _set_collisions(spec: mujoco.MjSpec) -> None:
 def _add_actuators(spec: mujoco.MjSpec) -> None:
     """One ``<position>`` actuator per joint, as mjlab's ``create_position_actuator``."""
     for name in JOINT_NAMES:
-        drive = drive_of(name)
-        act = spec.add_actuator(name=name, target=name)
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.dyntype = mujoco.mjtDyn.mjDYN_NONE
-        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-        act.gainprm[0] = drive.stiffness
-        act.biasprm[1] = -drive.stiffness
-        act.biasprm[2] = -drive.damping
-        # Targets may lie beyond the joint range (force = kp (ctrl - q) is still clamped by forcerange).
-        act.inheritrange = 0.0
-        act.ctrllimited = False
-        act.forcelimited = True
-        act.forcerange = [-drive.effort, drive.effort]
-        spec.joint(name).armature = drive.armature
+        add_position_actuator(spec, name, drive_of(name))
+
+
+def _foot_sensor(spec: mujoco.MjSpec, name: str, geom: str, data: int) -> None:
+    """A MuJoCo ``contact`` sensor of ``geom`` against the ground: ``intprm`` = (data bits: 1 found, 2 force;
+    reduce = netforce (3); one slot)."""
+    spec.add_sensor(
+        name=name,
+        type=mujoco.mjtSensor.mjSENS_CONTACT,
+        objtype=mujoco.mjtObj.mjOBJ_GEOM,
+        objname=geom,
+        reftype=mujoco.mjtObj.mjOBJ_BODY,
+        refname="terrain",
+        intprm=[data, 3, 1],
+    )
 
 
 def build_model(
@@ -201,28 +179,12 @@ def build_model(
         name="terrain", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.01]
     )
     _add_actuators(spec)
+    # The contact sensors first and adjacent (foot_contact_adr), then the optional force sensors.
     for leg, geom in zip(LEGS, FOOT_GEOMS, strict=True):
-        # intprm: data = found (bit 0), reduce = netforce (3), one slot; as mjlab's feet_ground_contact.
-        spec.add_sensor(
-            name=f"{leg}_foot_contact",
-            type=mujoco.mjtSensor.mjSENS_CONTACT,
-            objtype=mujoco.mjtObj.mjOBJ_GEOM,
-            objname=geom,
-            reftype=mujoco.mjtObj.mjOBJ_BODY,
-            refname="terrain",
-            intprm=[1, 3, 1],
-        )
-    for leg, geom in zip(LEGS, FOOT_GEOMS, strict=True):
-        if foot_forces:  # after the contact sensors, which stay adjacent
-            spec.add_sensor(
-                name=f"{leg}_foot_force",
-                type=mujoco.mjtSensor.mjSENS_CONTACT,
-                objtype=mujoco.mjtObj.mjOBJ_GEOM,
-                objname=geom,
-                reftype=mujoco.mjtObj.mjOBJ_BODY,
-                refname="terrain",
-                intprm=[2, 3, 1],
-            )
+        _foot_sensor(spec, f"{leg}_foot_contact", geom, data=1)  # found, as mjlab's feet_ground_contact
+    if foot_forces:
+        for leg, geom in zip(LEGS, FOOT_GEOMS, strict=True):
+            _foot_sensor(spec, f"{leg}_foot_force", geom, data=2)  # the net force, 3 values
     o = spec.option
     o.timestep = opt.timestep
     o.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST

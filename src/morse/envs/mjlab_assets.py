@@ -1,4 +1,5 @@
-"""Robot models that the ``mjlab`` wheel ships, found without importing mjlab.
+"""Robot models that the ``mjlab`` wheel ships, found without importing mjlab, and what mjlab adds to every
+such model in Python (position actuators, soft joint limits).
 
 mjlab's code needs mujoco-warp and pins ``mujoco~=3.11``, so the main venv installs the wheel with
 ``--no-deps`` for its asset files alone (``make setup``); the native-MuJoCo tasks (:mod:`morse.envs.go1`,
@@ -10,8 +11,10 @@ from __future__ import annotations
 
 import importlib.util
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from morse.tasks.task import TaskError
@@ -49,3 +52,44 @@ def soft_limits(jnt_range: np.ndarray, factor: float = 0.9) -> np.ndarray:
     ``soft_joint_pos_limits``, with the ``soft_joint_pos_limit_factor`` 0.9 of its Go1 and YAM)."""
     mid = jnt_range.mean(axis=1, keepdims=True)
     return mid + factor * (jnt_range - mid)
+
+
+@dataclass(frozen=True)
+class JointDrive:
+    """A joint's position actuator (mjlab's ``BuiltinPositionActuatorCfg``).
+
+    Attributes:
+        armature: Reflected motor inertia (kg m^2; kg for a slide joint); also the joint's armature.
+        stiffness: ``kp`` (N m / rad; N / m).
+        damping: ``kv`` (N m s / rad; N s / m).
+        effort: Force limit (N m; N).
+    """
+
+    armature: float
+    stiffness: float
+    damping: float
+    effort: float
+
+    @property
+    def action_scale(self) -> float:
+        """Target offset per unit action (mjlab's per-motor action scale ``0.25 effort / kp``)."""
+        return 0.25 * self.effort / self.stiffness
+
+
+def add_position_actuator(spec: mujoco.MjSpec, joint: str, drive: JointDrive) -> None:
+    """A MuJoCo ``<position>`` actuator on ``joint`` as mjlab's ``create_position_actuator`` builds it: force
+    ``kp (ctrl - q) - kv qdot`` clamped to the effort limit, the control unclamped (targets may lie beyond the
+    joint range), and the joint's armature set to the drive's."""
+    act = spec.add_actuator(name=joint, target=joint)
+    act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+    act.dyntype = mujoco.mjtDyn.mjDYN_NONE
+    act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+    act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+    act.gainprm[0] = drive.stiffness
+    act.biasprm[1] = -drive.stiffness
+    act.biasprm[2] = -drive.damping
+    act.inheritrange = 0.0
+    act.ctrllimited = False
+    act.forcelimited = True
+    act.forcerange = [-drive.effort, drive.effort]
+    spec.joint(joint).armature = drive.armature

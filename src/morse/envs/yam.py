@@ -36,7 +36,6 @@ seed for the first episodes), so an episode is a function of its seed and the po
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,6 +44,7 @@ import mujoco
 import numpy as np
 import torch
 
+from morse.envs.mj_batch import BAD_STATE, MjBatch
 from morse.envs.mjlab_assets import soft_limits
 from morse.envs.yam_model import ARM_JOINTS, GRASP_SITE, GRIPPER_JOINT, build_model, drive_of, home_qpos
 from morse.envs.yam_terms import (
@@ -58,10 +58,9 @@ from morse.envs.yam_terms import (
     reach_terms,
     yaw_quat,
 )
-from morse.tasks.vec_env import EpisodeSums, VecEnv, VecStep
+from morse.tasks.vec_env import EpisodeSums, VecStep
 
 TASKS = ("reach", "lift")
-_BAD_STATE = slice(int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQACC) + 1)
 
 
 @dataclass(frozen=True)
@@ -109,7 +108,7 @@ class LiftCriteria:
     action_rate: float = float("inf")
 
 
-class YamEnvs(VecEnv):
+class YamEnvs(MjBatch):
     """N YAM arms on one :class:`mujoco.MjModel`, one :class:`mujoco.MjData` each, stepped together,
     resetting each episode as it ends (see the module docstring); calibratable
     (:class:`~morse.tasks.vec_env.CalibratableVecEnv`).
@@ -137,6 +136,7 @@ class YamEnvs(VecEnv):
         if task not in TASKS:
             raise ValueError(f"yam: task must be one of {TASKS}, got {task!r}")
         self.task, self.num_envs, self.device = task, num_envs, torch.device(device)
+        self.name = f"yam {task}"
         self.p = params or YamParams()
         self.lift = task == "lift"
         kind = LiftCriteria if self.lift else ReachCriteria
@@ -162,7 +162,6 @@ class YamEnvs(VecEnv):
         self._scratch = mujoco.MjData(m)
         self._site = m.site(GRASP_SITE).id
         self._force_adr = int(m.sensor("ee_ground_force").adr[0])
-        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         n = num_envs
         self.qpos, self.qvel = np.zeros((n, m.nq)), np.zeros((n, m.nv))
         self.ee_pos, self.ee_quat = np.zeros((n, 3)), np.zeros((n, 4))
@@ -226,16 +225,6 @@ class YamEnvs(VecEnv):
         self.ee_pos[i], self.ee_quat[i] = self._site_pose(d)
         self.ground_force[i] = np.linalg.norm(d.sensordata[self._force_adr : self._force_adr + 3])
 
-    def reset(self, seeds: Sequence[int], env_ids: Sequence[int] | None = None) -> torch.Tensor:
-        """Fresh episodes in ``env_ids`` (default all), the ``j``-th one drawn from ``seeds[j]``."""
-        ids = list(range(self.num_envs)) if env_ids is None else [int(i) for i in env_ids]
-        if len(seeds) != len(ids):
-            raise ValueError(f"yam: {len(seeds)} seeds for {len(ids)} envs")
-        for i, s in zip(ids, seeds, strict=True):
-            self.rngs[i] = np.random.default_rng(int(s))
-        self._restart(np.asarray(ids, dtype=np.int64))
-        return self._to_torch(self._observe(), torch.float32)
-
     # -- stepping -------------------------------------------------------------------------------------------
 
     def _simulate(self, target: np.ndarray) -> np.ndarray:
@@ -247,7 +236,7 @@ class YamEnvs(VecEnv):
             for _ in range(self.p.decimation):
                 mujoco.mj_step(m, d)
             self._read(i, d)
-            bad[i] = d.warning.number[_BAD_STATE].any()  # zeroed by every reset (mj_resetData)
+            bad[i] = d.warning.number[BAD_STATE].any()  # zeroed by every reset (mj_resetData)
         return bad
 
     def _observe(self, idx: np.ndarray | slice = slice(None)) -> np.ndarray:
@@ -258,9 +247,6 @@ class YamEnvs(VecEnv):
             obj = self.qpos[idx, 8:11]
             return lift_observation(q_rel, qd, self.ee_pos[idx], obj, self.goal_pos[idx], self.action[idx])
         return reach_observation(q_rel, qd, self.goal_pos[idx], self.goal_quat[idx], self.action[idx])
-
-    def _to_torch(self, x: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x)).to(device=self.device, dtype=dtype)
 
     def _raw_terms(self, a: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """The raw terms and the per-step criteria statistics ``[N, F]`` (summed over the episode)."""
@@ -305,22 +291,7 @@ class YamEnvs(VecEnv):
         limits = np.array([getattr(self.criteria, f) for f in self._fields])
         success = truncated & np.all(ended < limits, axis=1)
         self._ended = np.where(done[:, None], ended, 0.0)
-        final_obs = self._observe()
-        obs = final_obs.copy()
-        idx = np.flatnonzero(done)
-        if len(idx):
-            self._restart(idx)
-            obs[idx] = self._observe(idx)
-        return VecStep(
-            obs=self._to_torch(obs, torch.float32),
-            final_obs=self._to_torch(final_obs, torch.float32),
-            terms=r,
-            terminated=self._to_torch(terminated, torch.bool),
-            truncated=self._to_torch(truncated, torch.bool),
-            success=self._to_torch(success, torch.bool),
-            length=length,
-            term_sums=term_sums,
-        )
+        return self._finish_step(r, terminated, truncated, success, length, term_sums)
 
     def ended_criteria(self) -> dict[str, torch.Tensor]:
         """The criteria's statistics of the episodes that ended at the last step, ``[N]`` float64 each (0
@@ -332,12 +303,8 @@ class YamEnvs(VecEnv):
     def state_dict(self) -> dict[str, Any]:
         """Everything :meth:`load_state_dict` needs to continue bit for bit: each MjData's integration state,
         actions, goals, criteria sums, episode sums and every env's generator."""
-        size = mujoco.mj_stateSize(self.model, self._state_spec)
-        mj = np.zeros((self.num_envs, size))
-        for i, d in enumerate(self.datas):
-            mujoco.mj_getState(self.model, d, mj[i], self._state_spec)
         return {
-            "mj": mj,
+            "mj": self._get_mj_states(),
             "action": self.action.copy(),
             "prev_action": self.prev_action.copy(),
             "goal_pos": self.goal_pos.copy(),
@@ -349,12 +316,8 @@ class YamEnvs(VecEnv):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if len(state["mj"]) != self.num_envs:
-            raise ValueError(f"yam: state of {len(state['mj'])} envs for {self.num_envs}")
+        self._set_mj_states(state["mj"])
         for i, d in enumerate(self.datas):
-            mujoco.mj_resetData(self.model, d)
-            mujoco.mj_setState(self.model, d, np.asarray(state["mj"][i], dtype=np.float64), self._state_spec)
-            mujoco.mj_forward(self.model, d)
             self._read(i, d)
         for key in ("action", "prev_action", "goal_pos", "goal_quat", "sums"):
             setattr(self, key, np.array(state[key], dtype=np.float64))

@@ -24,13 +24,12 @@ The MJCF and its meshes come from the installed ``mjlab`` package (``mjlab/asset
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from morse.envs.mjlab_assets import mjlab_asset
+from morse.envs.mjlab_assets import JointDrive, add_position_actuator, mjlab_asset
 from morse.tasks.task import TaskError
 
 _YAM_XML = ("asset_zoo", "robots", "i2rt_yam", "xmls", "yam.xml")
@@ -74,28 +73,6 @@ HOME = {
     "right_finger": -0.0375 / 2,
 }
 BASE_HEIGHT = 0.01
-
-
-@dataclass(frozen=True)
-class JointDrive:
-    """A joint's position actuator (mjlab's gains for its motor).
-
-    Attributes:
-        armature: Reflected motor inertia (kg m^2, or kg for the slide joint); also the joint's armature.
-        stiffness: ``kp`` (N m / rad, or N / m).
-        damping: ``kv`` (N m s / rad, or N s / m).
-        effort: Force limit (N m, or N).
-    """
-
-    armature: float
-    stiffness: float
-    damping: float
-    effort: float
-
-    @property
-    def action_scale(self) -> float:
-        """Target offset per unit action (mjlab's ``YAM_ACTION_SCALE``: ``0.25 effort / kp``)."""
-        return 0.25 * self.effort / self.stiffness
 
 
 def drive_of(joint: str) -> JointDrive:
@@ -153,20 +130,7 @@ def _set_collisions(spec: mujoco.MjSpec) -> None:
 def _add_actuators(spec: mujoco.MjSpec) -> None:
     """One ``<position>`` actuator per arm joint and on the gripper (mjlab's ``create_position_actuator``)."""
     for name in (*ARM_JOINTS, GRIPPER_JOINT):
-        drive = drive_of(name)
-        act = spec.add_actuator(name=name, target=name)
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.dyntype = mujoco.mjtDyn.mjDYN_NONE
-        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-        act.gainprm[0] = drive.stiffness
-        act.biasprm[1] = -drive.stiffness
-        act.biasprm[2] = -drive.damping
-        act.inheritrange = 0.0
-        act.ctrllimited = False
-        act.forcelimited = True
-        act.forcerange = [-drive.effort, drive.effort]
-        spec.joint(name).armature = drive.armature
+        add_position_actuator(spec, name, drive_of(name))
 
 
 def build_model(with_cube: bool, task: str = "yam") -> mujoco.MjModel:
