@@ -13,11 +13,18 @@ TABLE_CRITERIA = {
     "reach": ReachCriteria(position_error=0.2, fine_shortfall=0.5, orientation_error=0.6, action_rate=100.0),
     "lift": LiftCriteria(object_error=0.22, action_rate=25000.0),
 }
-#: The criteria in use, per task: the table's until ``morse experiment isaac --calibrate`` calibrates them
-#: by the paper's protocol (deterministic evaluation of the trained Oracle).
-CRITERIA = dict(TABLE_CRITERIA)
-#: Env steps per run, per task, until the calibration measures the Oracle's steps to 80 % success.
-BUDGET = {"reach": 10_000_000, "lift": 10_000_000}
+#: The criteria in use, per task: calibrated by the paper's protocol (``morse experiment isaac --calibrate``,
+#: deterministic evaluation of the trained Oracle; ``results/calibration_yam/calibration.json``) for reach;
+#: the table's for lift, until its calibration.
+CRITERIA = {
+    "reach": ReachCriteria(
+        position_error=0.035, fine_shortfall=0.31, orientation_error=0.26, action_rate=1200.0
+    ),
+    "lift": TABLE_CRITERIA["lift"],
+}
+#: Env steps per run, per task: reach 1.5 x the calibrated Oracle's steps to 80 % success (2.0M, rounded up to
+#: a multiple of 0.5M); lift a placeholder until its calibration measures them.
+BUDGET = {"reach": 3_000_000, "lift": 10_000_000}
 #: ``tab:hyperparameter``: PPO epochs, weight-step interval and exploration interval (in epochs).
 SCHEDULE = {"reach": (20, 20, 250), "lift": (20, 50, 500)}
 
