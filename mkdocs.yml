@@ -75,6 +75,7 @@ nav:
       - Isaac-half tasks: results/isaac.md
       - Opt-in settings: results/opt-in.md
       - Appendix analyses: results/analyses.md
+      - Two-stage pipeline (DR): results/dr.md
       - Committed reports:
           - results/synthetic: results/files/synthetic.md
           - results/synthetic_d9: results/files/synthetic-d9.md
@@ -82,6 +83,7 @@ nav:
           - results/ppo_parity: results/files/ppo-parity.md
           - results/isaac_headline: results/files/isaac-headline.md
           - results/headline/hopper: results/files/headline-hopper.md
+          - results/dr: results/files/dr.md
           - results/headline_8f6ad65/hopper: results/files/headline-hopper-8f6ad65.md
           - results/headline_pilot_1m: results/files/headline-pilot-1m.md
           - results/mujoco_headline: results/files/mujoco-headline.md
