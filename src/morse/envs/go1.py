@@ -245,7 +245,8 @@ class Go1Envs(MjBatch):
             self.air.update(self._found[:, k] > 0, self.p.sim.timestep)
 
     def _raw_terms(self, a: np.ndarray) -> dict[str, np.ndarray]:
-        """The raw terms ``[N]`` each (before ``dt``) of the step that took action ``a`` ``[N, 12]``."""
+        """Advance the air timers by the step's foot contacts; the raw terms ``[N]`` each (before ``dt``) of
+        the step that took action ``a`` ``[N, 12]``. Called once per step."""
         self._update_air()
         cmd = self.commands.vel
         air = air_time_reward(self.air, cmd, self.p.dt, self.p.terms)

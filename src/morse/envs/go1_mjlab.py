@@ -79,6 +79,7 @@ class Go1MjlabEnvs(Go1Envs):
         self.peak[idx] = 0.0
 
     def _raw_terms(self, a: np.ndarray) -> dict[str, np.ndarray]:
+        """Advance the air timers and the peak swing heights; mjlab's 13 raw terms of the step."""
         self._update_air()
         feet = FeetState(
             found=self._found[:, -1],

@@ -249,7 +249,8 @@ class YamEnvs(MjBatch):
         return reach_observation(q_rel, qd, self.goal_pos[idx], self.goal_quat[idx], self.action[idx])
 
     def _raw_terms(self, a: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """The raw terms and the per-step criteria statistics ``[N, F]`` (summed over the episode)."""
+        """The raw terms ``[N]`` each (before ``dt``) and the step's criteria statistics ``[N, F]`` (which
+        the step adds to the episode's sums)."""
         tp = self.p.terms
         if self.lift:
             obj = self.qpos[:, 8:11]
