@@ -146,12 +146,28 @@ def test_shipped_tasks_resolve_lazily_and_a_missing_extra_names_task_module_and_
 
 def test_env_modules_never_import_the_registry():
     """Layering: envs build on Task; the registry names them as entry points, not the other way round."""
+    import ast
     from pathlib import Path
 
     import morse.envs
 
+    def imports_registry(source: str) -> bool:
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.Import):
+                if any(a.name.startswith("morse.tasks.registry") for a in node.names):
+                    return True
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                if node.module.startswith("morse.tasks.registry") or (
+                    node.module == "morse.tasks" and any(a.name == "registry" for a in node.names)
+                ):
+                    return True
+        return False
+
     for f in Path(morse.envs.__file__).parent.glob("*.py"):
-        assert "morse.tasks.registry" not in f.read_text(), f"{f.name} imports the task registry"
+        assert not imports_registry(f.read_text()), f"{f.name} imports the task registry"
+    assert imports_registry("from morse.tasks import registry")
+    assert imports_registry("def f():\n    import morse.tasks.registry as r")
+    assert not imports_registry('"""Named by morse.tasks.registry."""')
 
 
 def test_a_prefix_spec_resolves_through_its_entry_point(monkeypatch):
