@@ -10,4 +10,5 @@
 * ``yam``, ``yam_tasks`` (with ``yam_model``, ``yam_terms``): the paper's Reach and Lift rows on mjlab's YAM
   arm in native MuJoCo.
 * ``mj_batch``, ``mjlab_assets``: what the native-MuJoCo robot envs share.
+* ``isaac_settings``: the paper's App. A training defaults that the quadcopter, Go1 and YAM tasks share.
 """

@@ -9,6 +9,7 @@ from morse.envs.go1_mjlab import Go1MjlabEnvs
 from morse.envs.go1_mjlab_terms import MJLAB_SCALES, TERMS_13OBJ
 from morse.envs.go1_model import go1_xml
 from morse.envs.go1_terms import ISAAC_SCALES
+from morse.envs.isaac_settings import isaac_defaults
 from morse.tasks.task import Task, TaskError
 
 #: Every Go1 task's terms, by ``n_obj``.
@@ -80,22 +81,13 @@ def go1_task(
             f"survive, mean |v*_xy - v_xy| < {crit.tracking_error} m/s, sum |a_t - a_t-1|^2 < "
             f"{crit.action_rate}"
         ),
-        defaults={
-            "algo": "ppo",
-            "n_envs": num_envs,
-            "n_steps": 24,
-            "grad_every": 20,
-            "explore_every": 250,
-            "episode_steps": p.episode_steps,
-            "total_steps": BUDGET,
-            # App. A (Isaac): adaptive lr with KL 0.01, value coefficient 1.0, entropy 0.01; 4 minibatches.
-            "ppo_config": {
-                "n_epochs": 20,
-                "lr": 1e-3,
-                "batch_size": 300,
-                "desired_kl": 0.01,
-                "vf_coef": 1.0,
-                "ent_coef": 0.01,
-            },
-        },
+        defaults=isaac_defaults(
+            num_envs=num_envs,
+            episode_steps=p.episode_steps,
+            total_steps=BUDGET,
+            n_epochs=20,
+            lr=1e-3,
+            grad_every=20,
+            explore_every=250,
+        ),
     )

@@ -31,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from morse.envs.isaac_settings import isaac_defaults
 from morse.tasks.task import Task, TaskError
 from morse.tasks.vec_env import EpisodeSums, VecEnv, VecStep
 
@@ -385,22 +386,13 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
             f"Isaac Lab's Quadcopter in torch, {p.episode_steps} steps: survive, sum |p - p*| dt < "
             f"{crit.distance}, sum |v|^2 dt < {crit.lin_vel}, sum |w|^2 dt < {crit.ang_vel}"
         ),
-        defaults={
-            "algo": "ppo",
-            "n_envs": num_envs,
-            "n_steps": 24,
-            "grad_every": 20,
-            "explore_every": 100,
-            "episode_steps": p.episode_steps,
-            "total_steps": BUDGET,
-            # App. A (Isaac): adaptive lr with KL 0.01, value coefficient 1.0, entropy 0.01; 4 minibatches.
-            "ppo_config": {
-                "n_epochs": 5,
-                "lr": 5e-4,
-                "batch_size": 300,
-                "desired_kl": 0.01,
-                "vf_coef": 1.0,
-                "ent_coef": 0.01,
-            },
-        },
+        defaults=isaac_defaults(
+            num_envs=num_envs,
+            episode_steps=p.episode_steps,
+            total_steps=BUDGET,
+            n_epochs=5,
+            lr=5e-4,
+            grad_every=20,
+            explore_every=100,
+        ),
     )

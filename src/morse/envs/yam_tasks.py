@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from morse.envs.isaac_settings import isaac_defaults
 from morse.envs.yam import TASKS, LiftCriteria, ReachCriteria, YamEnvs, YamParams
 from morse.envs.yam_model import yam_xml
 from morse.envs.yam_terms import ISAAC_SCALES, LIFT_TERMS, REACH_TERMS
@@ -87,21 +88,13 @@ def yam_task(
         bounds=LEVELS[level],
         oracle=oracle(task),
         description=f"mjlab's YAM arm: {what} in {p.episode_steps} steps; survive, {limits}",
-        defaults={
-            "algo": "ppo",
-            "n_envs": num_envs,
-            "n_steps": 24,
-            "grad_every": grad_every,
-            "explore_every": explore_every,
-            "episode_steps": p.episode_steps,
-            "total_steps": BUDGET[task],
-            "ppo_config": {
-                "n_epochs": n_epochs,
-                "lr": 1e-3,
-                "batch_size": 300,
-                "desired_kl": 0.01,
-                "vf_coef": 1.0,
-                "ent_coef": 0.01,
-            },
-        },
+        defaults=isaac_defaults(
+            num_envs=num_envs,
+            episode_steps=p.episode_steps,
+            total_steps=BUDGET[task],
+            n_epochs=n_epochs,
+            lr=1e-3,
+            grad_every=grad_every,
+            explore_every=explore_every,
+        ),
     )
