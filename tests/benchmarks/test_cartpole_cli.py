@@ -33,6 +33,13 @@ def test_tiny_cartpole_experiment(tmp_path, capsys, clean_commit):
     table = (tmp_path / "out" / "table.md").read_text()
     assert "1 constant-weight point (" in table and data["command"] in table
     assert f"Provenance: commit(s) `{clean_commit[:12]}`; code hash(es) `{data['code_hash']}`." in table
+    assert "success of Gradient minus" not in table  # no Gradient runs: no Gradient - Constant table
+    paired = table.split("success of MORSE minus")[1]
+    assert "| cartpole-mo | - | Grid search |" in paired and "| MORSE |" not in paired
+    d = rows["MORSE/s0"]["success_rate"] - rows["Constant/s0"]["success_rate"]
+    d = (d + rows["MORSE/s1"]["success_rate"] - rows["Constant/s1"]["success_rate"]) / 2
+    assert f"| cartpole-mo | - | Constant | {d:+.3f} |" in table  # paired by seed: mean of the differences
+    assert "deterministic policy" in table
     assert (tmp_path / "out" / "success_curves.png").stat().st_size > 0
     capsys.readouterr()
 

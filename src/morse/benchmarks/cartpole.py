@@ -19,6 +19,7 @@ from typing import Any
 
 from morse.benchmarks.backends import add_backend_arguments, backend_from_args
 from morse.benchmarks.experiment import RunSpec, load_results, run_experiment
+from morse.benchmarks.paired import paired_stats, paired_table
 from morse.envs.cartpole_mo import cartpole_mo_task
 from morse.trainer.config import TrainConfig
 from morse.utils import provenance
@@ -139,6 +140,15 @@ def _summary(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def _seed_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The methods' rows (not the grid points), named by env and level for the paired comparison."""
+    return [
+        {**r, "env": "cartpole-mo", "level": "-"}
+        for r in runs
+        if "error" not in r and r["method"] in [*LABELS, GRID_LABEL]
+    ]
+
+
 def write_report(data: dict[str, Any], out: Path, allow_mixed: bool = False) -> None:
     """``table.md`` and ``success_curves.png`` from the results dict.
 
@@ -176,10 +186,13 @@ def write_report(data: dict[str, Any], out: Path, allow_mixed: bool = False) -> 
             f"{g['env_steps_total']:,} env steps in all; best point {g['best_weights']} "
             f"(raw success {g['best_raw_success']:.2f}, retrained with every seed in the row above).",
         ]
+    rows = _seed_rows(data["runs"])
+    lines += paired_table(paired_stats(rows))
+    lines += paired_table([r for r in paired_stats(rows, reference="Gradient") if r["method"] == "Constant"])
     lines += [
         "",
-        "Success rate = fraction of 100 fresh episodes (stochastic policy) that survive 100 steps and end "
-        "right of x = 0.5; CI = bootstrap 95 % over seeds.",
+        "Success rate = fraction of 100 fresh episodes of the deterministic policy (argmax action), one per "
+        "env slot, that survive 100 steps and end right of x = 0.5; CI = bootstrap 95 % over seeds.",
     ]
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
     try:
