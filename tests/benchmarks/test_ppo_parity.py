@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from morse.benchmarks import parity_layout as pl
-from morse.benchmarks import ppo_parity as pp
+from morse.benchmarks import ppo_parity_runs as ppr
 from morse.cli import main
 from morse.tasks.task import Task, TaskError
 
@@ -87,11 +87,11 @@ def test_evaluation_is_one_episode_per_slot():
         calls.append(len(obs))
         return torch.ones(len(obs), dtype=torch.long)
 
-    ev = pp.evaluate(task, w, ones, 7, seed=0)
+    ev = ppr.evaluate(task, w, ones, 7, seed=0)
     assert ev["episodes"] == 7 and ev["success"] == 1.0
     assert ev["return"] == pytest.approx(ev["mean_length"] + 10.0)  # one unit per step + the task reward
     assert calls[0] == 7 and len(calls) == 3  # lengths 1..3: finished slots idle until the round ends
-    zeros = pp.evaluate(task, w, lambda o: torch.zeros(len(o), dtype=torch.long), 7, seed=0)
+    zeros = ppr.evaluate(task, w, lambda o: torch.zeros(len(o), dtype=torch.long), 7, seed=0)
     assert zeros["success"] == 0.0 and zeros["return"] == pytest.approx(zeros["mean_length"])
     assert zeros["mean_length"] == ev["mean_length"]  # the same reset seeds for every policy
 
