@@ -70,7 +70,7 @@ def test_cli_writes_results_and_table(tmp_path):
 
 
 def test_comparison_keeps_budgets_apart():
-    from morse.benchmarks.sweep import LABEL, _comparison
+    from morse.benchmarks.sweep_report import LABEL, _comparison
 
     data = {"target": 0.8, "runs": [{"env": "hopper", "level": "hard", "steps_to_target": 300}]}
 

@@ -22,7 +22,7 @@ from morse.benchmarks.paired import paired_stats, paired_table
 from morse.benchmarks.pbt_member import member_seed
 from morse.benchmarks.pbt_scheduler import FACTORS, QUANTILE, RESAMPLE
 from morse.benchmarks.speed import first_crossing, speed_stats, speed_table
-from morse.benchmarks.sweep import as_run, budget_label, command_lines
+from morse.benchmarks.sweep_report import as_run, budget_label, command_lines
 from morse.utils.io import atomic_write_text
 from morse.utils.stats import summarize
 

@@ -33,12 +33,12 @@ from morse.benchmarks.backends import add_backend_arguments, backend_from_args, 
 from morse.benchmarks.experiment import check_append, curve_rows, load_results, merge_row, resumable
 from morse.benchmarks.mujoco import ENVS, ISAAC_ENVS
 from morse.benchmarks.speed import first_crossing
+from morse.benchmarks.sweep_report import LABEL, write_report
 from morse.trainer.config import TrainConfig
 from morse.utils import provenance
-from morse.utils.io import atomic_write_json, atomic_write_text, command_line, read_json
+from morse.utils.io import atomic_write_json, command_line, read_json
 from morse.utils.stats import summarize
 
-LABEL = "Optuna TPE (constant weights)"
 #: The TPE-only flags and their defaults (None on the parser, so that ``--search pbt`` can refuse them).
 TPE_DEFAULTS = {"trials": 4, "trial_steps": 500_000, "startup_trials": 2}
 #: Where each search writes by default: ``(--out, --runs-dir)``.
@@ -321,93 +321,3 @@ def _results(runs: list[dict[str, Any]], args: dict[str, Any]) -> dict[str, Any]
         "runs": runs,
         "summary": summary,
     }
-
-
-def write_report(data: dict[str, Any], out: Path, others: list[dict[str, Any]] | None = None) -> None:
-    """``table.md``: best success so far after each trial (mean, CI, n) and env steps to the target, for the
-    sweeps and for the experiment runs in ``others`` (MORSE, Gradient, ... on the same env and level)."""
-    lines = [
-        "# Optuna TPE over constant weights (each trial one PPO run)",
-        "",
-        *command_lines(data["runs"]),
-        "",
-        "| env | level | trials | env steps | best success so far (mean) | 95 % CI | n |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for s in data["summary"]:
-        lines.append(
-            f"| {s['env']} | {s['level']} | {s['trials']} | {s['env_steps']:,} | {s['mean']:.3f} | "
-            f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}] | {s['n']} |"
-        )
-    lines += ["", f"Env steps until a trial's training success first reached {data['target']:.0%}:", ""]
-    for r in data["runs"]:
-        hit = r["steps_to_target"]
-        total = r["cumulative_env_steps"][-1]
-        lines.append(
-            f"- {r['env']} {r['level']} seed {r['seed']}: "
-            + (f"{hit:,}" if hit is not None else f"not within {total:,}")
-        )
-    lines += _comparison(data, others or [])
-    atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
-
-
-def command_lines(runs: list[dict[str, Any]]) -> list[str]:
-    """One line per distinct (command, commit, code hash) of the sweep rows ``runs``."""
-    return [
-        f"- `{c}` (commit `{str(k)[:7]}`, code hash `{h}`)"
-        for c, k, h in sorted({(r["command"], r["commit"], r.get("code_hash", "unknown")) for r in runs})
-    ]
-
-
-def budget_label(method: str, env_steps: float) -> str:
-    """``"MORSE, 2.0M steps"``: a method's runs are compared at one env-step budget."""
-    return f"{method}, {env_steps / 1e6:.1f}M steps"
-
-
-def as_run(row: dict[str, Any]) -> dict[str, Any]:
-    """A TPE sweep row as an experiment run row (``method``, ``seed``, ``curve`` on the sweep's cumulative
-    env steps, ``env_steps`` = the sweep's total, ``success_rate`` = its best trial's), so that the paired
-    reports (:func:`morse.benchmarks.speed.speed_stats`, :func:`morse.benchmarks.paired.paired_stats`)
-    read it beside MORSE's runs."""
-    offsets = [0, *row["cumulative_env_steps"][:-1]]
-    curve = [
-        [off + int(c[0]), c[1]] for off, t in zip(offsets, row["trials"], strict=True) for c in t["curve"]
-    ]
-    return {
-        "key": row["key"],
-        "env": row["env"],
-        "level": row["level"],
-        "seed": row["seed"],
-        "method": LABEL,
-        "env_steps": int(row["cumulative_env_steps"][-1]),
-        "success_rate": row["best_success"],
-        "curve": curve,
-    }
-
-
-def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]:
-    """Rows ``method | runs reaching the target | env steps of each run, by seed`` per env and level."""
-    target = data["target"]
-    lines = [
-        "",
-        f"Env steps to {target:.0%} training success, each way (a run that never got there counts as "
-        "not reached):",
-        "",
-        "| env | level | method | reached | env steps (each run) |",
-        "|---|---|---|---|---|",
-    ]
-    for env, level in sorted({(r["env"], r["level"]) for r in data["runs"]}):
-        groups: dict[str, list[int | None]] = {
-            LABEL: [r["steps_to_target"] for r in data["runs"] if (r["env"], r["level"]) == (env, level)]
-        }
-        for r in sorted(
-            others, key=lambda r: (str(r.get("method")), r.get("env_steps", 0), r.get("seed", 0))
-        ):
-            if (r.get("env"), r.get("level")) == (env, level) and "curve" in r:
-                name = budget_label(r["method"], r.get("env_steps", r["curve"][-1][0]))
-                groups.setdefault(name, []).append(first_crossing([r["curve"]], target))
-        for method, hits in groups.items():
-            shown = ", ".join(f"{h:,}" if h is not None else "-" for h in hits)
-            n_hit = sum(h is not None for h in hits)
-            lines.append(f"| {env} | {level} | {method} | {n_hit}/{len(hits)} | {shown} |")
-    return lines
