@@ -79,6 +79,7 @@ nav:
       - Committed reports:
           - results/synthetic: results/files/synthetic.md
           - results/synthetic_d9: results/files/synthetic-d9.md
+          - results/synthetic_d13: results/files/synthetic-d13.md
           - results/cartpole: results/files/cartpole.md
           - results/ppo_parity: results/files/ppo-parity.md
           - results/isaac_headline: results/files/isaac-headline.md
