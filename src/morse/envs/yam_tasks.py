@@ -23,8 +23,9 @@ CRITERIA = {
     ),
     "lift": TABLE_CRITERIA["lift"],
 }
-#: Env steps per run, per task: reach 1.5 x the calibrated Oracle's steps to 80 % success (2.0M, rounded up to
-#: a multiple of 0.5M); lift a placeholder until its calibration measures them.
+#: Env steps per run, per task: reach 1.5 x the calibrated Oracle's steps to 80 % success, rounded up to a
+#: multiple of 0.5M (``results/calibration_yam/calibration.json``); lift the uncalibrated tasks' 10M (as the
+#: Go1's) until its calibration measures them.
 BUDGET = {"reach": 3_000_000, "lift": 10_000_000}
 #: ``tab:hyperparameter``: PPO epochs, weight-step interval and exploration interval (in epochs).
 SCHEDULE = {"reach": (20, 20, 250), "lift": (20, 50, 500)}
