@@ -65,3 +65,43 @@ def test_mean_limit_is_part_of_the_task_success():
     ok = make_success(Thresholds(0.8, 3.0, 1.0))
     assert ok(ep(0.9)) and not ok(ep(1.1))
     assert make_success(Thresholds(0.8, 3.0))(ep(2.5))
+
+
+def test_entry_pools_the_seeds_final_episodes_and_judges_each_seeds_curve_by_the_pooled_criteria():
+    from morse.benchmarks.calibration import calibration_entry
+
+    g = np.random.default_rng(1)
+
+    def final(mean_x: float, a2_hi: float) -> np.ndarray:
+        return _stats(g.normal(mean_x, 0.1, 320), g.uniform(0.5, a2_hi, 320))
+
+    early = _stats(np.zeros(100), np.ones(100))  # falls short of x
+    curves = {
+        101: [(1000, early), (2000, final(2.0, 1.0))],
+        100: [(1000, final(2.0, 1.4)), (2000, final(2.0, 1.4))],
+    }
+    e = calibration_entry("halfcheetah", 6, curves)
+    pooled = np.concatenate([curves[100][-1][1], curves[101][-1][1]])
+    th = criteria("halfcheetah", pooled, 5.0, 6)
+    assert e["seeds"] == [100, 101] and e["episodes"] == 640 and e["deterministic"] is True
+    assert (e["recalibrated"]["x_final"], e["recalibrated"]["ctrl"]) == (th.x_final, th.ctrl)
+    assert e["recalibrated"]["oracle_success"] == _success(pooled, th) >= 0.9
+    assert e["table"]["oracle_success"] == 0.0  # nobody reaches the table's x = 5
+    by_seed = {s["seed"]: s for s in e["per_seed"]}
+    assert [c["success"] for c in by_seed[101]["curve"]][0] == 0.0
+    assert by_seed[100]["steps_to_80"] == 1000 and by_seed[101]["steps_to_80"] == 2000
+    assert e["steps_to_80"] == 2000  # the budget waits for the slowest seed
+    # A seed whose actions are larger is judged by the pooled limit, not its own.
+    assert by_seed[100]["oracle_success"] < by_seed[101]["oracle_success"]
+
+
+def test_mujoco_calibration_takes_held_out_seeds():
+    import argparse
+
+    from morse.benchmarks.mujoco import add_arguments, add_isaac_arguments
+
+    for add in (add_arguments, add_isaac_arguments):
+        p = argparse.ArgumentParser()
+        add(p)
+        assert p.parse_args([]).calibration_seeds == [100, 101, 102]
+        assert p.parse_args(["--calibration-seeds", "7"]).calibration_seeds == [7]

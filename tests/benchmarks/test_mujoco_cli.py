@@ -97,31 +97,38 @@ def test_seed_list_runs_exactly_those_seeds(tmp_path, capsys, clean_commit):
 
 
 def test_calibrate_writes_both_thresholds_per_env(tmp_path):
-    """App. A.2 protocol at a tiny budget: one Oracle per env (each in its own worker), both the table's
-    and the recalibrated thresholds with the Oracle's measured success, in the order of ``--env``."""
+    """App. A.2 protocol at a tiny budget: one Oracle per env and held-out seed (each in its own worker),
+    both the table's and the recalibrated thresholds with the Oracle's measured success, in the order of
+    ``--env``."""
     args = ["experiment", "mujoco", "--calibrate", "--env", "hopper", "halfcheetah", "--workers", "2"]
-    args += ["--calibration-steps", "32768", "--calibration-every", "16384"]
+    args += ["--calibration-steps", "32768", "--calibration-every", "16384", "--calibration-seeds", "100"]
     args += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path)]
     assert main(args) == 0
     data = json.loads((tmp_path / "calibration.json").read_text())
     assert data["command"] == "morse " + " ".join(args) and data["commit"]
     assert [e["env"] for e in data["envs"]] == ["hopper", "halfcheetah"]
     for e in data["envs"]:
+        assert e["seeds"] == [100] and [s["seed"] for s in e["per_seed"]] == [100]
         assert e["steps"] >= 16384 and e["episodes"] >= 320 and 0.0 <= e["survival_rate"] <= 1.0
         rec = e["recalibrated"]
         assert 0.0 <= rec["oracle_success"] <= 1.0 and isinstance(rec["ctrl_vacuous"], bool)
-        assert e["deterministic"] is True and [c["steps"] for c in e["curve"]] == [16384, 32768]
+        assert e["deterministic"] is True
+        assert [c["steps"] for c in e["per_seed"][0]["curve"]] == [16384, 32768]
         assert rec["ctrl"] <= e["action_dim_max_sq"]
     assert data["envs"][0]["recalibrated"]["x_final"] == 0.8  # Hopper keeps the paper's x threshold
-    # A longer calibration reuses the kept policies and trains only the steps beyond them.
-    kept = tmp_path / "runs" / "calibrate_hopper_s0" / "policy_16384.pt"
+    # A longer calibration reuses the kept policies and trains only the steps beyond them; a second seed
+    # joins the pool.
+    kept = tmp_path / "runs" / "calibrate_hopper_s100" / "policy_16384.pt"
     before = kept.stat().st_mtime_ns
     longer = ["experiment", "mujoco", "--calibrate", "--env", "hopper", "--calibration-steps", "49152"]
-    longer += ["--calibration-every", "16384", "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path)]
+    longer += ["--calibration-every", "16384", "--calibration-seeds", "100", "101"]
+    longer += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path)]
     assert main(longer) == 0
     merged = json.loads((tmp_path / "calibration.json").read_text())
     entry = {e["env"]: e for e in merged["envs"]}
-    assert [c["steps"] for c in entry["hopper"]["curve"]] == [16384, 32768, 49152]
+    hop = entry["hopper"]
+    assert hop["seeds"] == [100, 101] and hop["episodes"] == 2 * data["envs"][0]["episodes"]
+    assert [[c["steps"] for c in s["curve"]] for s in hop["per_seed"]] == [[16384, 32768, 49152]] * 2
     assert kept.stat().st_mtime_ns == before
     assert entry["halfcheetah"] == data["envs"][1]  # the other env of the same code is kept
     assert merged["commands"] == [data["command"], "morse " + " ".join(longer)]

@@ -1,10 +1,11 @@
 """Success criteria of the MuJoCo tasks by the paper's protocol (App. A.2), with deterministic evaluation.
 
-``morse experiment mujoco --calibrate``: train the Oracle (the table's weights) for ``--calibration-steps``,
-keeping its policy every ``--calibration-every`` steps (``policy_<steps>.pt`` in its run directory: a
-longer calibration resumes from the last one, and a changed rule re-derives everything without training),
-and evaluate each kept policy deterministically (mean action) on fresh episodes. From the final policy's
-320 episodes derive the criteria so that the Oracle succeeds in >= 90 % of them:
+``morse experiment mujoco --calibrate``: train the Oracle (the table's weights) for ``--calibration-steps`` on
+each of ``--calibration-seeds`` (held-out seeds, 100-102 by default: the experiments report 0-7), keeping its
+policy every ``--calibration-every`` steps (``policy_<steps>.pt`` in its run directory: a longer calibration
+resumes from the last one, and a changed rule re-derives everything without training), and evaluate each
+kept policy deterministically (mean action) on fresh episodes. From the final policies' 320 episodes per
+seed, pooled, derive the criteria so that the Oracle succeeds in >= 90 % of them:
 
 * final ``x``: the table's threshold where >= 95 % of the Oracle's episodes reach it (Hopper and Walker2d
   keep the paper's 0.8 regardless: a miss there is reported, not lowered); otherwise the 5th percentile,
@@ -15,8 +16,8 @@ and evaluate each kept policy deterministically (mean action) on fresh episodes.
   episode: no per-step limit binds), the limit is instead on the episode's *mean* ``||a_t||^2``
   (``ctrl_mean``, its 95th percentile among the passing episodes).
 
-Each kept policy's episodes are then judged under the final criteria: the Oracle's success curve, and the
-env steps to 80 % success that set the experiment's budget.
+Each seed's kept policies are then judged under those criteria: the Oracle's success curve per seed, and the
+env steps to 80 % success (the latest seed's) that set the experiment's budget.
 """
 
 from __future__ import annotations
@@ -146,8 +147,10 @@ def _train_keeping_policies(
     return kept
 
 
-def calibrate_one(env: str, steps: int, every: int, seed: int, run_root: str) -> dict[str, Any]:
-    """Train (or reuse) the Oracle on ``env``, evaluate its kept policies; the calibration.json entry."""
+def oracle_curve(env: str, steps: int, every: int, seed: int, run_root: str) -> list[tuple[int, np.ndarray]]:
+    """Train (or reuse) the Oracle of ``env`` on ``seed`` and evaluate its kept policies:
+    ``[(env steps, stats [n, 4])]`` (:func:`_rollout_stats`; :data:`FINAL_EPISODES` for the last policy,
+    :data:`CURVE_EPISODES` before)."""
     import torch
 
     from morse.envs.mujoco_tasks import TABLE_THRESHOLDS, mujoco_task
@@ -159,48 +162,83 @@ def calibrate_one(env: str, steps: int, every: int, seed: int, run_root: str) ->
     out = Path(run_root) / f"calibrate_{env}_s{seed}"
     kept = _train_keeping_policies(cfg, task, out, steps, every)
     trainer = Trainer(cfg, task)
-    act_dim = int(np.prod(trainer.runner.action_space.shape))
     curve: list[tuple[int, np.ndarray]] = []
     for i, (at, path) in enumerate(kept):
         trainer.learner.load_state_dict(torch.load(path, weights_only=False))
         n = FINAL_EPISODES if i == len(kept) - 1 else CURVE_EPISODES
         curve.append((at, _rollout_stats(trainer, task, n, seed)))
     trainer.runner.close()
-    final = curve[-1][1]
+    return curve
+
+
+def _spread(x: np.ndarray) -> dict[str, float]:
+    return {"min": float(x.min()), "mean": float(x.mean()), "max": float(x.max())}
+
+
+def calibration_entry(
+    env: str, act_dim: int, curves: dict[int, list[tuple[int, np.ndarray]]]
+) -> dict[str, Any]:
+    """The calibration.json entry of ``env`` from the Oracle's curves per seed (stats ``[n, 4]``): the
+    criteria from the pooled final policies' episodes (:func:`criteria`), the spread of their statistics,
+    the success under the table's and the recalibrated criteria, then each seed's final success and its
+    curve under the recalibrated ones; ``steps_to_80`` is the latest seed's."""
+    from morse.envs.mujoco_tasks import TABLE_THRESHOLDS
+
+    finals = {seed: curve[-1][1] for seed, curve in curves.items()}
+    pooled = np.concatenate([finals[s] for s in sorted(finals)])
     table = TABLE_THRESHOLDS[env]
-    th = criteria(env, final, table.x_final, act_dim)
-    succ_curve = [{"steps": s, "success": _success(st, th)} for s, st in curve]
-    surv, xf, a2, a2_mean = final[:, 0] > 0, final[:, 1], final[:, 2], final[:, 3]
-
-    def spread(x: np.ndarray) -> dict[str, float]:
-        return {"min": float(x.min()), "mean": float(x.mean()), "max": float(x.max())}
-
+    th = criteria(env, pooled, table.x_final, act_dim)
+    per_seed = []
+    for seed, curve in sorted(curves.items()):
+        succ_curve = [{"steps": s, "success": _success(st, th)} for s, st in curve]
+        per_seed.append(
+            {
+                "seed": seed,
+                "steps": curve[-1][0],
+                "oracle_success": _success(finals[seed], th),
+                "table_success": _success(finals[seed], table),
+                "curve": succ_curve,
+                "steps_to_80": next((c["steps"] for c in succ_curve if c["success"] >= 0.8), None),
+            }
+        )
+    reached = [s["steps_to_80"] for s in per_seed]
     return {
         "env": env,
-        "seed": seed,
-        "steps": kept[-1][0],
-        "episodes": len(final),
+        "seeds": sorted(curves),
+        "steps": max(s["steps"] for s in per_seed),
+        "episodes": len(pooled),
         "deterministic": True,
-        "survival_rate": float(surv.mean()),
-        "final_x": spread(xf),
-        "max_action_sq_per_episode": spread(a2),
-        "mean_action_sq_per_episode": spread(a2_mean),
-        "table": {"x_final": table.x_final, "ctrl": table.ctrl, "oracle_success": _success(final, table)},
+        "survival_rate": float((pooled[:, 0] > 0).mean()),
+        "final_x": _spread(pooled[:, 1]),
+        "max_action_sq_per_episode": _spread(pooled[:, 2]),
+        "mean_action_sq_per_episode": _spread(pooled[:, 3]),
+        "table": {"x_final": table.x_final, "ctrl": table.ctrl, "oracle_success": _success(pooled, table)},
         "action_dim_max_sq": act_dim,
         "recalibrated": {
             "x_final": th.x_final,
             "ctrl": th.ctrl,
             "ctrl_vacuous": bool(th.ctrl >= act_dim),
             "ctrl_mean": th.ctrl_mean,
-            "oracle_success": _success(final, th),
+            "oracle_success": _success(pooled, th),
         },
-        "curve": succ_curve,
-        "steps_to_80": next((c["steps"] for c in succ_curve if c["success"] >= 0.8), None),
+        "per_seed": per_seed,
+        "steps_to_80": None if None in reached else max(reached),
     }
 
 
-def _calibrate_star(job: tuple[str, int, int, int, str]) -> dict[str, Any]:
-    return calibrate_one(*job)
+def _action_dim(env: str) -> int:
+    """The size of ``env``'s action box (the largest ``||a||^2`` a clipped action reaches)."""
+    from morse.envs.mujoco_tasks import TABLE_THRESHOLDS, mujoco_task
+
+    gym_env = mujoco_task(env, "easy", TABLE_THRESHOLDS[env]).make_env()
+    try:
+        return int(np.prod(gym_env.action_space.shape))
+    finally:
+        gym_env.close()
+
+
+def _curve_job(job: tuple[str, int, int, int, str]) -> list[tuple[int, np.ndarray]]:
+    return oracle_curve(*job)
 
 
 def _merged(out: Path, rows: list[dict[str, Any]], command: str) -> tuple[list[dict[str, Any]], list[str]]:
@@ -234,20 +272,28 @@ def write_calibration(out: Path, rows: list[dict[str, Any]], command: str, proto
 
 
 def calibrate(args: argparse.Namespace) -> int:
-    """Calibrate each env of ``args.env`` (one worker process each) into ``OUT/calibration.json`` (merged
-    with the other envs of a file made by the same code)."""
+    """Calibrate each env of ``args.env`` on each of ``args.calibration_seeds`` (one worker process per env
+    and seed) into ``OUT/calibration.json`` (merged with the other envs of a file made by the same code)."""
     out = Path(args.out) / "calibration.json"
-    jobs = [(env, args.calibration_steps, args.calibration_every, 0, args.runs_dir) for env in args.env]
-    done = dict(imap_processes(_calibrate_star, jobs, args.workers))
+    envs = list(dict.fromkeys(args.env))
+    seeds = list(dict.fromkeys(args.calibration_seeds))
+    keys = [(env, seed) for env in envs for seed in seeds]
+    jobs = [(env, args.calibration_steps, args.calibration_every, seed, args.runs_dir) for env, seed in keys]
+    done = dict(imap_processes(_curve_job, jobs, args.workers))  # {job index: curve}
+    rows = [
+        calibration_entry(env, _action_dim(env), {seed: done[keys.index((env, seed))] for seed in seeds})
+        for env in envs
+    ]
     protocol = (
-        "App. A.2 with deterministic evaluation: train the Oracle (table weights) for "
-        "calibration_steps, evaluating its mean-action policy every calibration_every steps "
-        f"({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the end); final x: the table's threshold "
-        "if >= 95 % of the final episodes pass it (Hopper, Walker2d: always the table's), else their 5th "
-        "percentile; ctrl: the 95th percentile of the per-episode max ||a||^2 of the episodes passing x; "
-        "where that is the action dim (no per-step limit binds), ctrl_mean: the 95th percentile of the "
-        "per-episode mean ||a||^2; the curve judges every kept policy by the final criteria"
+        "App. A.2 with deterministic evaluation: train the Oracle (table weights) for calibration_steps on "
+        "each of the calibration seeds (held out from the experiments' seeds), evaluating its mean-action "
+        f"policy every calibration_every steps ({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the "
+        "end); from the seeds' final episodes pooled: final x: the table's threshold if >= 95 % of them pass "
+        "it (Hopper, Walker2d: always the table's), else their 5th percentile; ctrl: the 95th percentile of "
+        "the per-episode max ||a||^2 of the episodes passing x; where that is the action dim (no per-step "
+        "limit binds), ctrl_mean: the 95th percentile of the per-episode mean ||a||^2; each seed's curve "
+        "judges its kept policies by those criteria"
     )
-    write_calibration(out, [done[i] for i in range(len(jobs))], command_line(args), protocol)
+    write_calibration(out, rows, command_line(args), protocol)
     print(out.read_text())
     return 0

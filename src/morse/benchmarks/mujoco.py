@@ -89,6 +89,14 @@ def add_arguments(
         "--calibration-every", type=int, default=250_000, help="env steps between the Oracle's evaluations"
     )
     p.add_argument(
+        "--calibration-seeds",
+        type=int,
+        nargs="+",
+        default=[100, 101, 102],
+        help="with --calibrate: the Oracle's training seeds (held out from the reported 0-7); the criteria "
+        "come from their final policies pooled",
+    )
+    p.add_argument(
         "--report-only",
         action="store_true",
         help="run nothing: rewrite table.md, landing.json and the figures from OUT/results.json",
@@ -105,14 +113,6 @@ def add_arguments(
 def add_isaac_arguments(p: argparse.ArgumentParser) -> None:
     """``morse experiment isaac``: the same comparison on the Isaac-half tasks (vectorised)."""
     add_arguments(p, ISAAC_ENVS, "results/isaac_headline", default_env="quadcopter")
-    p.add_argument(
-        "--calibration-seeds",
-        type=int,
-        nargs="+",
-        default=[100, 101, 102],
-        help="with --calibrate: the Oracle's training seeds (held out from the reported 0-7); the criteria "
-        "come from their final policies pooled",
-    )
     p.add_argument(
         "--calibration-episodes",
         type=int,
