@@ -88,7 +88,7 @@ def test_entry_pools_the_seeds_final_episodes_and_judges_each_seeds_curve_by_the
     assert e["recalibrated"]["oracle_success"] == _success(pooled, th) >= 0.9
     assert e["table"]["oracle_success"] == 0.0  # nobody reaches the table's x = 5
     by_seed = {s["seed"]: s for s in e["per_seed"]}
-    assert [c["success"] for c in by_seed[101]["curve"]][0] == 0.0
+    assert by_seed[101]["curve"][0]["success"] == 0.0
     assert by_seed[100]["steps_to_80"] == 1000 and by_seed[101]["steps_to_80"] == 2000
     assert e["steps_to_80"] == 2000  # the budget waits for the slowest seed
     # A seed whose actions are larger is judged by the pooled limit, not its own.
