@@ -105,3 +105,13 @@ def test_mujoco_calibration_takes_held_out_seeds():
         add(p)
         assert p.parse_args([]).calibration_seeds == [100, 101, 102]
         assert p.parse_args(["--calibration-seeds", "7"]).calibration_seeds == [7]
+
+
+def test_budget_is_the_larger_of_the_margin_and_the_explorer_checks_in_half_millions():
+    from morse.benchmarks.calibration import budget
+
+    assert budget(245_760, 16_384, 25) == 2_000_000  # 4 checks x 25 epochs = 1.64M -> 2M
+    assert budget(3_440_640, 16_384, 25) == 5_500_000  # 1.5 x 3.44M = 5.16M -> 5.5M
+    assert budget(1_000_000, 16_384, 1) == 1_500_000  # exactly 1.5M stays
+    assert budget(1_000_001, 16_384, 1) == 2_000_000
+

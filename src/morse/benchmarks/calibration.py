@@ -43,6 +43,12 @@ PASS = 0.9
 #: calibration resumes the same run (PPO here has no schedule that depends on the horizon).
 HORIZON = 50_000_000
 X_QUANTILE = 0.05  # x at the 5th percentile, control at the 95th among those: >= 0.95 * 0.95 > PASS
+#: The experiment's budget: at least this many times the Oracle's env steps to 80 % success ...
+BUDGET_MARGIN = 1.5
+#: ... and room for this many of the explorer's checks (``explore_every`` epochs each) ...
+BUDGET_CHECKS = 4
+#: ... rounded up to a multiple of this.
+BUDGET_UNIT = 500_000
 
 
 def _rollout_stats(trainer: Any, task: Any, n: int, seed: int) -> np.ndarray:
@@ -83,6 +89,14 @@ def criteria(env: str, stats: np.ndarray, table_x: float, act_dim: int) -> Thres
     if c_thr >= act_dim:
         c_mean = float(np.ceil(np.quantile(a2_mean[pool], 0.95) * 1000) / 1000)
     return Thresholds(x_thr, c_thr, c_mean)
+
+
+def budget(steps_to_80: int, epoch_steps: int, explore_every: int) -> int:
+    """Env steps per run of an env's experiments: the smallest multiple of :data:`BUDGET_UNIT` that is at
+    least :data:`BUDGET_MARGIN` x the Oracle's env steps to 80 % success and holds :data:`BUDGET_CHECKS`
+    explorer checks (``explore_every`` epochs of ``epoch_steps`` env steps each)."""
+    need = max(BUDGET_MARGIN * steps_to_80, BUDGET_CHECKS * explore_every * epoch_steps)
+    return int(-(-need // BUDGET_UNIT) * BUDGET_UNIT)
 
 
 def _success(stats: np.ndarray, th: Thresholds) -> float:
@@ -226,15 +240,27 @@ def calibration_entry(
     }
 
 
-def _action_dim(env: str) -> int:
-    """The size of ``env``'s action box (the largest ``||a||^2`` a clipped action reaches)."""
+def _task_layout(env: str) -> tuple[int, int, int]:
+    """``(action dim, env steps per epoch, explore_every)`` of ``env``'s task at its defaults: the size of
+    its action box (the largest ``||a||^2`` a clipped action reaches) and what its budget depends on."""
     from morse.envs.mujoco_tasks import TABLE_THRESHOLDS, mujoco_task
 
-    gym_env = mujoco_task(env, "easy", TABLE_THRESHOLDS[env]).make_env()
+    task = mujoco_task(env, "easy", TABLE_THRESHOLDS[env])
+    cfg = TrainConfig(**{**TrainConfig.task_defaults(task.defaults), "task": env})
+    gym_env = task.make_env()
     try:
-        return int(np.prod(gym_env.action_space.shape))
+        return int(np.prod(gym_env.action_space.shape)), cfg.steps_per_epoch, cfg.explore_every
     finally:
         gym_env.close()
+
+
+def _entry(env: str, curves: dict[int, list[tuple[int, np.ndarray]]]) -> dict[str, Any]:
+    """:func:`calibration_entry` with the budget its ``steps_to_80`` gives (:func:`budget`; None where a
+    seed never reached 80 %)."""
+    act_dim, epoch_steps, explore_every = _task_layout(env)
+    row = calibration_entry(env, act_dim, curves)
+    reached = row["steps_to_80"]
+    return {**row, "budget": None if reached is None else budget(reached, epoch_steps, explore_every)}
 
 
 def _curve_job(job: tuple[str, int, int, int, str]) -> list[tuple[int, np.ndarray]]:
@@ -280,10 +306,7 @@ def calibrate(args: argparse.Namespace) -> int:
     keys = [(env, seed) for env in envs for seed in seeds]
     jobs = [(env, args.calibration_steps, args.calibration_every, seed, args.runs_dir) for env, seed in keys]
     done = dict(imap_processes(_curve_job, jobs, args.workers))  # {job index: curve}
-    rows = [
-        calibration_entry(env, _action_dim(env), {seed: done[keys.index((env, seed))] for seed in seeds})
-        for env in envs
-    ]
+    rows = [_entry(env, {seed: done[keys.index((env, seed))] for seed in seeds}) for env in envs]
     protocol = (
         "App. A.2 with deterministic evaluation: train the Oracle (table weights) for calibration_steps on "
         "each of the calibration seeds (held out from the experiments' seeds), evaluating its mean-action "
@@ -292,7 +315,8 @@ def calibrate(args: argparse.Namespace) -> int:
         "it (Hopper, Walker2d: always the table's), else their 5th percentile; ctrl: the 95th percentile of "
         "the per-episode max ||a||^2 of the episodes passing x; where that is the action dim (no per-step "
         "limit binds), ctrl_mean: the 95th percentile of the per-episode mean ||a||^2; each seed's curve "
-        "judges its kept policies by those criteria"
+        "judges its kept policies by those criteria; budget: the smallest multiple of 0.5M env steps that is "
+        ">= 1.5 x the latest seed's steps to 80 % success and holds 4 x explore_every epochs"
     )
     write_calibration(out, rows, command_line(args), protocol)
     print(out.read_text())
