@@ -114,4 +114,3 @@ def test_budget_is_the_larger_of_the_margin_and_the_explorer_checks_in_half_mill
     assert budget(3_440_640, 16_384, 25) == 5_500_000  # 1.5 x 3.44M = 5.16M -> 5.5M
     assert budget(1_000_000, 16_384, 1) == 1_500_000  # exactly 1.5M stays
     assert budget(1_000_001, 16_384, 1) == 2_000_000
-
