@@ -83,7 +83,7 @@ nav:
           - results/cartpole: results/files/cartpole.md
           - results/ppo_parity: results/files/ppo-parity.md
           - results/isaac_headline: results/files/isaac-headline.md
-          - results/headline/hopper: results/files/headline-hopper.md
+          - results/headline_1484826/hopper: results/files/headline-hopper-1484826.md
           - results/dr: results/files/dr.md
           - results/headline_8f6ad65/hopper: results/files/headline-hopper-8f6ad65.md
           - results/headline_pilot_1m: results/files/headline-pilot-1m.md

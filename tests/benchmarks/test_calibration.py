@@ -114,3 +114,24 @@ def test_budget_is_the_larger_of_the_margin_and_the_explorer_checks_in_half_mill
     assert budget(3_440_640, 16_384, 25) == 5_500_000  # 1.5 x 3.44M = 5.16M -> 5.5M
     assert budget(1_000_000, 16_384, 1) == 1_500_000  # exactly 1.5M stays
     assert budget(1_000_001, 16_384, 1) == 2_000_000
+
+
+def test_the_tasks_criteria_and_budgets_are_the_committed_calibrations():
+    """``THRESHOLDS`` and ``BUDGETS`` are what ``results/calibration/calibration.json`` derived: a
+    re-calibration that is not carried into the tasks (or the reverse) fails here."""
+    import json
+    from pathlib import Path
+
+    from morse.envs.mujoco_tasks import BUDGETS, THRESHOLDS, Thresholds
+
+    path = Path(__file__).resolve().parents[2] / "results" / "calibration" / "calibration.json"
+    data = json.loads(path.read_text())
+    assert data["deterministic"] is True and "-dirty" not in data["commit"]
+    entries = {e["env"]: e for e in data["envs"]}
+    assert set(entries) == set(THRESHOLDS) == set(BUDGETS)
+    for env, e in entries.items():
+        assert min(e["seeds"]) >= 100, f"{env}: calibrated on a reported seed {e['seeds']}"
+        rec = e["recalibrated"]
+        assert THRESHOLDS[env] == Thresholds(rec["x_final"], rec["ctrl"], rec["ctrl_mean"]), env
+        assert BUDGETS[env] == e["budget"], env
+        assert rec["oracle_success"] >= 0.9, env

@@ -44,23 +44,19 @@ TABLE_THRESHOLDS = {
     "hopper": Thresholds(0.8, 0.004),
     "walker2d": Thresholds(0.8, 0.006),
 }
-#: Thresholds in use: ``morse experiment mujoco --calibrate`` (``results/calibration/calibration.json``), the
-#: Oracle's mean-action policy on 320 fresh episodes after 3M (Hopper, Walker2d) / 6M (HalfCheetah) steps.
-#: Hopper and Walker2d keep the paper's x > 0.8 (both Oracles walk: final x 1.10-1.19 and 2.03-2.11);
-#: HalfCheetah's Oracle does not reach the paper's x > 5 in 100 steps (final x 1.51-2.11), so its x is the
-#: 5th percentile of the Oracle's. The control limits are the 95th percentile of the Oracle's per-episode
-#: largest ||a_t||^2; Hopper's Oracle saturates the box (||a_t||^2 = 3 = dim) at some step of every
-#: episode, so no per-step limit binds there and its limit is on the episode's mean ||a_t||^2 instead.
+#: Thresholds in use: ``morse experiment mujoco --calibrate`` (``results/calibration/calibration.json``,
+#: rule in :mod:`morse.benchmarks.calibration`) from the Oracle's mean-action episodes on held-out seeds.
+#: Hopper and Walker2d keep the paper's x > 0.8, HalfCheetah keeps the paper's x > 5 where the Oracle reaches
+#: it; control is a per-step limit on ||a_t||^2, or (Hopper, whose Oracle saturates the box at some step of
+#: every episode, so that no per-step limit binds) a limit on the episode's mean ||a_t||^2.
 THRESHOLDS = {
-    "halfcheetah": Thresholds(1.78, 1.332),  # Oracle success 0.91 (table's: 0.00)
-    "hopper": Thresholds(0.8, 3.0, ctrl_mean=1.927),  # Oracle success 0.95 (table's: 0.00)
-    "walker2d": Thresholds(0.8, 5.822),  # Oracle success 0.95 (table's: 0.00)
+    "halfcheetah": Thresholds(5.0, 1.324),
+    "hopper": Thresholds(0.8, 3.0, ctrl_mean=1.618),
+    "walker2d": Thresholds(0.8, 5.223),
 }
-#: Env steps per run (the task default and the headline's budget): the smallest multiple of 0.5M that is
-#: at least 1.5x the Oracle's env steps to 80 % success in the calibration (Hopper <= 0.25M, Walker2d 1.23M,
-#: HalfCheetah 3.44M) and gives the explorer at least 4 checks (4 x explore_every epochs of 32 x 512 steps:
-#: Hopper and HalfCheetah 1.64M, Walker2d 3.28M).
-BUDGETS = {"halfcheetah": 5_500_000, "hopper": 2_000_000, "walker2d": 3_500_000}
+#: Env steps per run (the task default and the headline's budget), by
+#: :func:`morse.benchmarks.calibration.budget` from the same calibration.
+BUDGETS = {"halfcheetah": 2_000_000, "hopper": 2_000_000, "walker2d": 3_500_000}
 
 _SPECS: dict[str, dict[str, Any]] = {
     "halfcheetah": {
