@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -213,6 +214,25 @@ def test_gate_never_waits_for_weights_that_have_not_succeeded():
     hist = train("cartpole-mo", method="morse", persistent_episodes=False, **kw).history
     assert any(r["event"] == "wait" for r in hist)
     assert all(r["perf"] > 0 for r in hist if r["event"] == "wait")
+
+
+def test_a_try_at_zero_success_lasts_min_try_epochs_before_it_is_judged():
+    """With ``min_try_epochs`` the P = 0 check waits until the try (the initial weights, then each jump
+    target) has lasted that long; every jump then comes at least that many epochs after the last one."""
+    hopeless = bandit_task(success=lambda ep: False)
+    kw = dict(total_steps=64 * 40, seed=0, eval_episodes=1, explore_every=2, wait_needs_success=True)
+    plain = [r["event"] for r in train(hopeless, method="morse", **kw).history]
+    hist = train(hopeless, method="morse", min_try_epochs=5, **kw).history
+    jumps = [i for i, r in enumerate(hist) if r["event"] == "jump"]
+    assert "wait" not in plain and plain.count("jump") >= 10  # without it: a jump at every check
+    assert len(jumps) >= 3 and jumps[0] >= 5 - 1
+    assert all(b - a >= 5 for a, b in itertools.pairwise(jumps))
+    assert all(r["event"] in (None, "wait", "jump") for r in hist)
+
+
+def test_min_try_epochs_must_not_be_negative():
+    with pytest.raises(ValueError, match="min_try_epochs must be >= 0"):
+        TrainConfig(task="cartpole-mo", min_try_epochs=-1)
 
 
 def _resume_matches(tmp_path, cfg, task, stop):

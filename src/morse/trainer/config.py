@@ -128,6 +128,10 @@ class TrainConfig:
         inner_patience: ``morse`` only: postpone at most this many windows after a jump.
         wait_needs_success: ``morse`` only: postpone only while some episode since the jump succeeded
             (``P > 0``); for tasks where good weights show success within one check window (MuJoCo).
+        min_try_epochs: ``morse`` only, with ``wait_needs_success``: a try (the weights since the last jump,
+            or the initial ones) at ``P = 0`` is not judged before it has lasted this many epochs (the time
+            a known-good reward needs to show success, e.g. the calibrated Oracle's epochs to 80 %); 0: no
+            minimum.
         freeze_at_success: Skip the hypergradient step while ``P`` (judged) is at least this; None never
             skips (the paper). At saturated success the hypergradient is estimated from the few failures
             and can walk the weights off a cliff that the policy reaches only later (HalfCheetah-hard seed 6
@@ -190,6 +194,7 @@ class TrainConfig:
     inner_converge_tol: float = 0.05
     inner_patience: int = 4
     wait_needs_success: bool = False
+    min_try_epochs: int = 0
     freeze_at_success: float | None = None
     jump_floor_below: float = 1.0
     perf_episodes: int = 50
@@ -227,6 +232,8 @@ class TrainConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if int(self.min_try_epochs) < 0:
+            raise ValueError(f"min_try_epochs must be >= 0 (0: no minimum), got {self.min_try_epochs}")
         if int(self.eval_episodes) < 0:
             raise ValueError(
                 f"eval_episodes must be >= 0 (0 skips the final evaluation), got {self.eval_episodes}"
