@@ -17,7 +17,7 @@ seed, pooled, derive the criteria so that the Oracle succeeds in >= 90 % of them
   (``ctrl_mean``, its 95th percentile among the passing episodes).
 
 Each seed's kept policies are then judged under those criteria: the Oracle's success curve per seed, and the
-env steps to 80 % success (the latest seed's) that set the experiment's budget.
+env steps to 80 % success (the slowest seed's) that set the experiment's budget.
 """
 
 from __future__ import annotations
@@ -195,7 +195,7 @@ def calibration_entry(
     """The calibration.json entry of ``env`` from the Oracle's curves per seed (stats ``[n, 4]``): the
     criteria from the pooled final policies' episodes (:func:`criteria`), the spread of their statistics,
     the success under the table's and the recalibrated criteria, then each seed's final success and its
-    curve under the recalibrated ones; ``steps_to_80`` is the latest seed's."""
+    curve under the recalibrated ones; ``steps_to_80`` is the slowest seed's."""
     from morse.envs.mujoco_tasks import TABLE_THRESHOLDS
 
     finals = {seed: curve[-1][1] for seed, curve in curves.items()}
@@ -316,7 +316,7 @@ def calibrate(args: argparse.Namespace) -> int:
         "the per-episode max ||a||^2 of the episodes passing x; where that is the action dim (no per-step "
         "limit binds), ctrl_mean: the 95th percentile of the per-episode mean ||a||^2; each seed's curve "
         "judges its kept policies by those criteria; budget: the smallest multiple of 0.5M env steps that is "
-        ">= 1.5 x the latest seed's steps to 80 % success and holds 4 x explore_every epochs"
+        ">= 1.5 x the slowest seed's steps to 80 % success and holds 4 x explore_every epochs"
     )
     write_calibration(out, rows, command_line(args), protocol)
     print(out.read_text())
