@@ -84,6 +84,7 @@ nav:
           - results/ppo_parity: results/files/ppo-parity.md
           - results/isaac_headline: results/files/isaac-headline.md
           - results/headline/halfcheetah: results/files/headline-halfcheetah.md
+          - results/tuning/halfcheetah_window: results/files/tuning-halfcheetah-window.md
           - results/headline_1484826/hopper: results/files/headline-hopper-1484826.md
           - results/dr: results/files/dr.md
           - results/headline_8f6ad65/hopper: results/files/headline-hopper-8f6ad65.md
