@@ -135,3 +135,23 @@ def test_the_tasks_criteria_and_budgets_are_the_committed_calibrations():
         assert THRESHOLDS[env] == Thresholds(rec["x_final"], rec["ctrl"], rec["ctrl_mean"]), env
         assert BUDGETS[env] == e["budget"], env
         assert rec["oracle_success"] >= 0.9, env
+
+
+def test_leave_one_out_exposes_a_seed_whose_oracle_pushes_harder_than_the_others():
+    """Criteria from the other seeds judge each seed's Oracle: a seed whose largest ||a_t||^2 sits above the
+    others' fails them, which the pooled success (that seed included) hides."""
+    from morse.benchmarks.calibration import calibration_entry, leave_one_out
+
+    g = np.random.default_rng(2)
+    finals = {
+        100: _stats(g.normal(1.7, 0.05, 320), g.uniform(4.5, 5.0, 320)),
+        101: _stats(g.normal(1.7, 0.05, 320), g.uniform(4.6, 5.1, 320)),
+        102: _stats(g.normal(1.7, 0.05, 320), g.uniform(5.4, 5.8, 320)),  # pushes harder
+    }
+    rows = {r["seed"]: r for r in leave_one_out("walker2d", 6, finals, 0.8)}
+    assert set(rows) == {100, 101, 102}
+    assert rows[102]["oracle_success"] == 0.0 and rows[102]["criteria"]["ctrl"] < 5.4
+    assert rows[100]["oracle_success"] == 1.0  # the others' limit (seed 102 among them) covers seed 100
+    e = calibration_entry("walker2d", 6, {s: [(1000, st)] for s, st in finals.items()})
+    assert e["recalibrated"]["oracle_success"] >= 0.9 and e["leave_one_out"] == list(rows.values())
+    assert leave_one_out("walker2d", 6, {100: finals[100]}, 0.8) == []

@@ -129,6 +129,7 @@ def test_calibrate_writes_both_thresholds_per_env(tmp_path):
     entry = {e["env"]: e for e in merged["envs"]}
     hop = entry["hopper"]
     assert hop["seeds"] == [100, 101] and hop["episodes"] == 2 * data["envs"][0]["episodes"]
+    assert [r["seed"] for r in hop["leave_one_out"]] == [100, 101] and data["envs"][0]["leave_one_out"] == []
     assert [[c["steps"] for c in s["curve"]] for s in hop["per_seed"]] == [[16384, 32768, 49152]] * 2
     assert kept.stat().st_mtime_ns == before
     assert entry["halfcheetah"] == data["envs"][1]  # the other env of the same code is kept

@@ -195,7 +195,7 @@ def calibration_entry(
     """The calibration.json entry of ``env`` from the Oracle's curves per seed (stats ``[n, 4]``): the
     criteria from the pooled final policies' episodes (:func:`criteria`), the spread of their statistics,
     the success under the table's and the recalibrated criteria, then each seed's final success and its
-    curve under the recalibrated ones; ``steps_to_80`` is the slowest seed's."""
+    curve under the recalibrated ones, and :func:`leave_one_out`; ``steps_to_80`` is the slowest seed's."""
     from morse.envs.mujoco_tasks import TABLE_THRESHOLDS
 
     finals = {seed: curve[-1][1] for seed, curve in curves.items()}
@@ -219,6 +219,7 @@ def calibration_entry(
     return {
         "env": env,
         "seeds": sorted(curves),
+        "leave_one_out": leave_one_out(env, act_dim, finals, table.x_final),
         "steps": max(s["steps"] for s in per_seed),
         "episodes": len(pooled),
         "deterministic": True,
@@ -238,6 +239,27 @@ def calibration_entry(
         "per_seed": per_seed,
         "steps_to_80": None if None in reached else max(reached),
     }
+
+
+def leave_one_out(
+    env: str, act_dim: int, finals: dict[int, np.ndarray], table_x: float
+) -> list[dict[str, Any]]:
+    """How the rule holds on an Oracle it did not see: for each seed, the criteria from the other seeds'
+    final episodes pooled and this seed's Oracle success under them (``[]`` with fewer than two seeds)."""
+    if len(finals) < 2:
+        return []
+    out = []
+    for seed in sorted(finals):
+        rest = np.concatenate([finals[s] for s in sorted(finals) if s != seed])
+        th = criteria(env, rest, table_x, act_dim)
+        out.append(
+            {
+                "seed": seed,
+                "criteria": {"x_final": th.x_final, "ctrl": th.ctrl, "ctrl_mean": th.ctrl_mean},
+                "oracle_success": _success(finals[seed], th),
+            }
+        )
+    return out
 
 
 def _task_layout(env: str) -> tuple[int, int, int]:
