@@ -67,7 +67,7 @@ def test_mean_limit_is_part_of_the_task_success():
     assert make_success(Thresholds(0.8, 3.0))(ep(2.5))
 
 
-def test_entry_pools_the_seeds_final_episodes_and_judges_each_seeds_curve_by_the_pooled_criteria():
+def test_entry_derives_the_criteria_seed_by_seed_and_judges_each_seeds_curve_by_them():
     from morse.benchmarks.calibration import calibration_entry
 
     g = np.random.default_rng(1)
@@ -82,7 +82,7 @@ def test_entry_pools_the_seeds_final_episodes_and_judges_each_seeds_curve_by_the
     }
     e = calibration_entry("halfcheetah", 6, curves)
     pooled = np.concatenate([curves[100][-1][1], curves[101][-1][1]])
-    th = criteria("halfcheetah", pooled, 5.0, 6)
+    th = criteria("halfcheetah", [curves[100][-1][1], curves[101][-1][1]], 5.0, 6)
     assert e["seeds"] == [100, 101] and e["episodes"] == 640 and e["deterministic"] is True
     assert (e["recalibrated"]["x_final"], e["recalibrated"]["ctrl"]) == (th.x_final, th.ctrl)
     assert e["recalibrated"]["oracle_success"] == _success(pooled, th) >= 0.9
@@ -91,8 +91,32 @@ def test_entry_pools_the_seeds_final_episodes_and_judges_each_seeds_curve_by_the
     assert by_seed[101]["curve"][0]["success"] == 0.0
     assert by_seed[100]["steps_to_80"] == 1000 and by_seed[101]["steps_to_80"] == 2000
     assert e["steps_to_80"] == 2000  # the budget waits for the slowest seed
-    # A seed whose actions are larger is judged by the pooled limit, not its own.
-    assert by_seed[100]["oracle_success"] < by_seed[101]["oracle_success"]
+    # The seed whose actions are larger sets the limit: its own, which covers the other seed too.
+    assert th.ctrl == by_seed[100]["own_limits"]["ctrl"] > by_seed[101]["own_limits"]["ctrl"]
+    assert by_seed[100]["oracle_success"] >= 0.9 and by_seed[101]["oracle_success"] >= 0.9
+
+
+def test_every_calibration_seeds_oracle_passes_where_one_pool_would_fail_the_odd_seed():
+    """Three seeds act gently, one pushes harder: the 95th percentile of the pooled episodes sits inside
+    the odd seed's range (it fails most of its episodes), the seed-by-seed rule covers it."""
+    g = np.random.default_rng(3)
+    gentle = [_stats(g.normal(1.7, 0.05, 320), g.uniform(4.0, 4.5, 320)) for _ in range(3)]
+    hard = _stats(g.normal(1.7, 0.05, 320), g.uniform(4.8, 5.6, 320))
+    pooled_limit = np.quantile(np.concatenate([*gentle, hard])[:, 2], 0.95)
+    assert np.mean(hard[:, 2] <= pooled_limit) < 0.9
+    th = criteria("walker2d", [*gentle, hard], 0.8, 6)
+    assert th.ctrl < 6 and th.ctrl_mean is None
+    assert all(_success(st, th) >= 0.9 for st in [*gentle, hard])
+
+
+def test_the_slowest_seed_sets_halfcheetahs_x():
+    g = np.random.default_rng(4)
+    fast = _stats(g.normal(15.0, 0.3, 320), np.ones(320))
+    slow = _stats(g.normal(3.0, 0.3, 320), np.ones(320))  # its Oracle never reaches the table's 5
+    th = criteria("halfcheetah", [fast, slow], 5.0, 6)
+    assert th.x_final == np.floor(np.quantile(slow[:, 1], 0.05) * 100) / 100
+    assert criteria("halfcheetah", [fast], 5.0, 6).x_final == 5.0
+    assert _success(slow, th) >= 0.9
 
 
 def test_mujoco_calibration_takes_held_out_seeds():

@@ -4,17 +4,24 @@
 each of ``--calibration-seeds`` (held-out seeds, 100-102 by default: the experiments report 0-7), keeping its
 policy every ``--calibration-every`` steps (``policy_<steps>.pt`` in its run directory: a longer calibration
 resumes from the last one, and a changed rule re-derives everything without training), and evaluate each
-kept policy deterministically (mean action) on fresh episodes. From the final policies' 320 episodes per
-seed, pooled, derive the criteria so that the Oracle succeeds in >= 90 % of them:
+kept policy deterministically (mean action) on fresh episodes. From each seed's final policy (320
+episodes), derive that seed's criteria, then keep the most lenient over the seeds, so that every
+calibration seed's Oracle succeeds in >= 90 % of its episodes (the paper's protocol takes the *maximum*
+action features of the Oracle's rollouts; where the control weight is small, an Oracle's action magnitude
+is a property of its seed, so the percentile of one pool would hold for the typical seed only):
 
-* final ``x``: the table's threshold where >= 95 % of the Oracle's episodes reach it (Hopper and Walker2d
-  keep the paper's 0.8 regardless: a miss there is reported, not lowered); otherwise the 5th percentile,
-  rounded down to 0.01;
-* control: the per-step limit on ``||a_t||^2`` at the 95th percentile of the episodes' largest
+* final ``x``: the table's threshold where >= 95 % of the seed's episodes reach it (Hopper and Walker2d
+  keep the paper's 0.8 regardless: a miss there is reported, not lowered); otherwise the seed's 5th
+  percentile, rounded down to 0.01; the lowest over the seeds;
+* control: the per-step limit on ``||a_t||^2`` at the 95th percentile of the seed's episodes' largest
   ``||a_t||^2`` among those passing ``x`` (rounded up to 0.001), so that ``x`` and control together pass
-  >= 90 %. Where that is the action dimension (the Oracle saturates the box at some step of every
-  episode: no per-step limit binds), the limit is instead on the episode's *mean* ``||a_t||^2``
-  (``ctrl_mean``, its 95th percentile among the passing episodes).
+  >= 90 %; the highest over the seeds. Where that is the action dimension (an Oracle saturates the box
+  at some step of its episodes: no per-step limit binds), the limit is instead on the episode's *mean*
+  ``||a_t||^2`` (``ctrl_mean``, its 95th percentile among the seed's passing episodes, the highest over
+  the seeds).
+
+:func:`leave_one_out` judges each seed's Oracle by the criteria of the other seeds: how the rule holds on an
+Oracle it did not see.
 
 Each seed's kept policies are then judged under those criteria: the Oracle's success curve per seed, and the
 env steps to 80 % success (the slowest seed's) that set the experiment's budget.
@@ -23,6 +30,7 @@ env steps to 80 % success (the slowest seed's) that set the experiment's budget.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,18 +84,33 @@ def _rollout_stats(trainer: Any, task: Any, n: int, seed: int) -> np.ndarray:
     return np.asarray(stats)
 
 
-def criteria(env: str, stats: np.ndarray, table_x: float, act_dim: int) -> Thresholds:
-    """The success criteria from the final policy's episode statistics (see the module docstring)."""
+def _seed_criteria(
+    env: str, stats: np.ndarray, table_x: float, act_dim: int, x_thr: float | None = None
+) -> tuple[float, float, float]:
+    """One seed's ``(x, largest ||a_t||^2, mean ||a_t||^2)`` limits from its ``[n, 4]`` statistics; with
+    ``x_thr`` given, the control limits among the episodes passing it."""
     surv, xf, a2, a2_mean = stats[:, 0] > 0, stats[:, 1], stats[:, 2], stats[:, 3]
-    x_thr = table_x
-    if env not in KEEP_X and surv.any() and np.mean(surv & (xf > table_x)) < 1 - X_QUANTILE:
-        x_thr = float(np.floor(np.quantile(xf[surv], X_QUANTILE) * 100) / 100)
+    if x_thr is None:
+        x_thr = table_x
+        if env not in KEEP_X and surv.any() and np.mean(surv & (xf > table_x)) < 1 - X_QUANTILE:
+            x_thr = float(np.floor(np.quantile(xf[surv], X_QUANTILE) * 100) / 100)
     passing = surv & (xf > x_thr)
     pool = passing if passing.any() else surv if surv.any() else np.ones(len(stats), bool)
-    c_thr = min(float(np.ceil(np.quantile(a2[pool], 0.95) * 1000) / 1000), float(act_dim))
-    c_mean = None
-    if c_thr >= act_dim:
-        c_mean = float(np.ceil(np.quantile(a2_mean[pool], 0.95) * 1000) / 1000)
+    c_max = float(np.ceil(np.quantile(a2[pool], 0.95) * 1000) / 1000)
+    c_mean = float(np.ceil(np.quantile(a2_mean[pool], 0.95) * 1000) / 1000)
+    return x_thr, c_max, c_mean
+
+
+def criteria(env: str, stats: np.ndarray | Sequence[np.ndarray], table_x: float, act_dim: int) -> Thresholds:
+    """The success criteria from the final policies' episode statistics: ``stats`` is one seed's ``[n, 4]``
+    or a sequence of them, one per seed (see the module docstring)."""
+    seeds = [stats] if isinstance(stats, np.ndarray) else list(stats)
+    if not seeds:
+        raise ValueError(f"{env}: no seed's statistics to calibrate from")
+    x_thr = min(_seed_criteria(env, st, table_x, act_dim)[0] for st in seeds)
+    limits = [_seed_criteria(env, st, table_x, act_dim, x_thr) for st in seeds]
+    c_thr = min(max(c for _, c, _ in limits), float(act_dim))
+    c_mean = max(m for _, _, m in limits) if c_thr >= act_dim else None
     return Thresholds(x_thr, c_thr, c_mean)
 
 
@@ -193,7 +216,8 @@ def calibration_entry(
     env: str, act_dim: int, curves: dict[int, list[tuple[int, np.ndarray]]]
 ) -> dict[str, Any]:
     """The calibration.json entry of ``env`` from the Oracle's curves per seed (stats ``[n, 4]``): the
-    criteria from the pooled final policies' episodes (:func:`criteria`), the spread of their statistics,
+    criteria from the final policies' episodes, seed by seed (:func:`criteria`), the spread of their pooled
+    statistics,
     the success under the table's and the recalibrated criteria, then each seed's final success and its
     curve under the recalibrated ones, and :func:`leave_one_out`; ``steps_to_80`` is the slowest seed's."""
     from morse.envs.mujoco_tasks import TABLE_THRESHOLDS
@@ -201,15 +225,17 @@ def calibration_entry(
     finals = {seed: curve[-1][1] for seed, curve in curves.items()}
     pooled = np.concatenate([finals[s] for s in sorted(finals)])
     table = TABLE_THRESHOLDS[env]
-    th = criteria(env, pooled, table.x_final, act_dim)
+    th = criteria(env, [finals[s] for s in sorted(finals)], table.x_final, act_dim)
     per_seed = []
     for seed, curve in sorted(curves.items()):
+        own = _seed_criteria(env, finals[seed], table.x_final, act_dim)
         succ_curve = [{"steps": s, "success": _success(st, th)} for s, st in curve]
         per_seed.append(
             {
                 "seed": seed,
                 "steps": curve[-1][0],
                 "oracle_success": _success(finals[seed], th),
+                "own_limits": dict(zip(("x_final", "ctrl", "ctrl_mean"), own, strict=True)),
                 "table_success": _success(finals[seed], table),
                 "curve": succ_curve,
                 "steps_to_80": next((c["steps"] for c in succ_curve if c["success"] >= 0.8), None),
@@ -245,12 +271,12 @@ def leave_one_out(
     env: str, act_dim: int, finals: dict[int, np.ndarray], table_x: float
 ) -> list[dict[str, Any]]:
     """How the rule holds on an Oracle it did not see: for each seed, the criteria from the other seeds'
-    final episodes pooled and this seed's Oracle success under them (``[]`` with fewer than two seeds)."""
+    final episodes and this seed's Oracle success under them (``[]`` with fewer than two seeds)."""
     if len(finals) < 2:
         return []
     out = []
     for seed in sorted(finals):
-        rest = np.concatenate([finals[s] for s in sorted(finals) if s != seed])
+        rest = [finals[s] for s in sorted(finals) if s != seed]
         th = criteria(env, rest, table_x, act_dim)
         out.append(
             {
@@ -333,10 +359,12 @@ def calibrate(args: argparse.Namespace) -> int:
         "App. A.2 with deterministic evaluation: train the Oracle (table weights) for calibration_steps on "
         "each of the calibration seeds (held out from the experiments' seeds), evaluating its mean-action "
         f"policy every calibration_every steps ({CURVE_EPISODES} fresh episodes; {FINAL_EPISODES} at the "
-        "end); from the seeds' final episodes pooled: final x: the table's threshold if >= 95 % of them pass "
+        "end); per seed from its final episodes: final x: the table's threshold if >= 95 % of them pass "
         "it (Hopper, Walker2d: always the table's), else their 5th percentile; ctrl: the 95th percentile of "
         "the per-episode max ||a||^2 of the episodes passing x; where that is the action dim (no per-step "
-        "limit binds), ctrl_mean: the 95th percentile of the per-episode mean ||a||^2; each seed's curve "
+        "limit binds), ctrl_mean: the 95th percentile of the per-episode mean ||a||^2; the criteria: the "
+        "most lenient over the seeds (lowest x, highest limits), so that every seed's Oracle passes >= 90 %; "
+        "leave_one_out: each seed judged by the other seeds' criteria; each seed's curve "
         "judges its kept policies by those criteria; budget: the smallest multiple of 0.5M env steps that is "
         ">= 1.5 x the slowest seed's steps to 80 % success and holds 4 x explore_every epochs"
     )
