@@ -133,14 +133,11 @@ class TrainConfig:
             a known-good reward needs to show success, e.g. the calibrated Oracle's epochs to 80 %); 0: no
             minimum.
         freeze_at_success: Skip the hypergradient step while ``P`` (judged) is at least this; None never
-            skips (the paper). At saturated success the hypergradient is estimated from the few failures
-            and can walk the weights off a cliff that the policy reaches only later (HalfCheetah-hard seed 6
-            at 8M: forward weight 0.18 -> 0.02 while P >= 0.96, then success 0.94 -> 0 under constant
-            weights). Opt-in until measured more widely; skipped steps are counted in ``frozen_steps``.
+            skips (the paper). At saturated success the hypergradient is estimated from the few failures;
+            freezing keeps the weights where the policy succeeds. Skipped steps are counted in
+            ``frozen_steps``.
         jump_floor_below: ``morse`` only: a stalled check jumps with probability 1 while P is below this and
             with the paper's ``1 - P`` at or above it (1.0, the default: with probability 1 at every P < 1).
-            Measured on Hopper-hard 2M and Walker2d-hard 1M (0.5 against 1.0): no gain (README), so the
-            default stays 1.0.
         perf_episodes: P is the success rate over this many most recent episodes (since the last jump).
         eval_episodes: Episodes of the final evaluation (>= 100 for reported numbers; 0 skips it, e.g. for
             benchmarks that score returns, and reports NaN).
