@@ -179,3 +179,17 @@ def test_leave_one_out_exposes_a_seed_whose_oracle_pushes_harder_than_the_others
     e = calibration_entry("walker2d", 6, {s: [(1000, st)] for s, st in finals.items()})
     assert e["recalibrated"]["oracle_success"] >= 0.9 and e["leave_one_out"] == list(rows.values())
     assert leave_one_out("walker2d", 6, {100: finals[100]}, 0.8) == []
+
+
+def test_entry_gives_the_oracles_epochs_to_80_percent_and_the_budget_from_it():
+    from morse.benchmarks.calibration import _entry, budget
+
+    g = np.random.default_rng(5)
+    good = _stats(g.normal(15.0, 0.3, 320), g.uniform(0.5, 1.0, 320))
+    bad = _stats(np.zeros(100), np.ones(100))
+    e = _entry("halfcheetah", {100: [(500_000, bad), (1_000_000, good)], 101: [(500_000, good)]})
+    n = e["epoch_steps"]
+    assert e["steps_to_80"] == 1_000_000 and e["epochs_to_80"] == -(-1_000_000 // n)
+    assert e["budget"] == budget(1_000_000, n, 25)
+    never = _entry("halfcheetah", {100: [(500_000, bad)]})
+    assert never["epochs_to_80"] is None and never["budget"] is None

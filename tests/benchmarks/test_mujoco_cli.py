@@ -116,6 +116,12 @@ def test_calibrate_writes_both_thresholds_per_env(tmp_path):
         assert [c["steps"] for c in e["per_seed"][0]["curve"]] == [16384, 32768]
         assert rec["ctrl"] <= e["action_dim_max_sq"]
         assert e["budget"] is None if e["steps_to_80"] is None else e["budget"] % 500_000 == 0
+        if e["steps_to_80"] is not None:
+            assert (
+                e["epochs_to_80"] * e["epoch_steps"]
+                >= e["steps_to_80"]
+                > (e["epochs_to_80"] - 1) * e["epoch_steps"]
+            )
     assert data["envs"][0]["recalibrated"]["x_final"] == 0.8  # Hopper keeps the paper's x threshold
     # A longer calibration reuses the kept policies and trains only the steps beyond them; a second seed
     # joins the pool.

@@ -303,12 +303,18 @@ def _task_layout(env: str) -> tuple[int, int, int]:
 
 
 def _entry(env: str, curves: dict[int, list[tuple[int, np.ndarray]]]) -> dict[str, Any]:
-    """:func:`calibration_entry` with the budget its ``steps_to_80`` gives (:func:`budget`; None where a
-    seed never reached 80 %)."""
+    """:func:`calibration_entry` with the task's epoch length, the slowest seed's ``steps_to_80`` in epochs
+    (the time a known-good reward takes to show success: what ``min_try_epochs`` waits for) and the budget
+    it gives (:func:`budget`); both None where a seed never reached 80 %."""
     act_dim, epoch_steps, explore_every = _task_layout(env)
     row = calibration_entry(env, act_dim, curves)
     reached = row["steps_to_80"]
-    return {**row, "budget": None if reached is None else budget(reached, epoch_steps, explore_every)}
+    return {
+        **row,
+        "epoch_steps": epoch_steps,
+        "epochs_to_80": None if reached is None else -(-reached // epoch_steps),
+        "budget": None if reached is None else budget(reached, epoch_steps, explore_every),
+    }
 
 
 def _curve_job(job: tuple[str, int, int, int, str]) -> list[tuple[int, np.ndarray]]:
