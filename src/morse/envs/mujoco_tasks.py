@@ -50,9 +50,9 @@ TABLE_THRESHOLDS = {
 #: it; control is a per-step limit on ||a_t||^2, or (Hopper, whose Oracle saturates the box at some step of
 #: every episode, so that no per-step limit binds) a limit on the episode's mean ||a_t||^2.
 THRESHOLDS = {
-    "halfcheetah": Thresholds(5.0, 1.324),
-    "hopper": Thresholds(0.8, 3.0, ctrl_mean=1.618),
-    "walker2d": Thresholds(0.8, 5.223),
+    "halfcheetah": Thresholds(5.0, 1.583),
+    "hopper": Thresholds(0.8, 3.0, ctrl_mean=1.97),
+    "walker2d": Thresholds(0.8, 5.287),
 }
 #: Env steps per run (the task default and the headline's budget), by
 #: :func:`morse.benchmarks.calibration.budget` from the same calibration.
