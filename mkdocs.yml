@@ -83,7 +83,7 @@ nav:
           - results/cartpole: results/files/cartpole.md
           - results/ppo_parity: results/files/ppo-parity.md
           - results/isaac_headline: results/files/isaac-headline.md
-          - results/headline/halfcheetah: results/files/headline-halfcheetah.md
+          - results/headline_afd6b0a/halfcheetah: results/files/headline-halfcheetah-afd6b0a.md
           - results/tuning/halfcheetah_window: results/files/tuning-halfcheetah-window.md
           - results/headline_1484826/hopper: results/files/headline-hopper-1484826.md
           - results/dr: results/files/dr.md
