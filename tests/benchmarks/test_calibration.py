@@ -138,6 +138,9 @@ def test_budget_is_the_larger_of_the_margin_and_the_explorer_checks_in_half_mill
     assert budget(3_440_640, 16_384, 25) == 5_500_000  # 1.5 x 3.44M = 5.16M -> 5.5M
     assert budget(1_000_000, 16_384, 1) == 1_500_000  # exactly 1.5M stays
     assert budget(1_000_001, 16_384, 1) == 2_000_000
+    # A minimum try of 60 epochs is judged at the check of epoch 75: 4 tries x 75 x 16384 = 4.9M -> 5M.
+    assert budget(983_040, 16_384, 25, min_try_epochs=60) == 5_000_000
+    assert budget(983_040, 16_384, 25, min_try_epochs=25) == budget(983_040, 16_384, 25) == 2_000_000
 
 
 def test_the_tasks_criteria_and_budgets_are_the_committed_calibrations():

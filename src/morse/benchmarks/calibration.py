@@ -114,11 +114,13 @@ def criteria(env: str, stats: np.ndarray | Sequence[np.ndarray], table_x: float,
     return Thresholds(x_thr, c_thr, c_mean)
 
 
-def budget(steps_to_80: int, epoch_steps: int, explore_every: int) -> int:
+def budget(steps_to_80: int, epoch_steps: int, explore_every: int, min_try_epochs: int = 0) -> int:
     """Env steps per run of an env's experiments: the smallest multiple of :data:`BUDGET_UNIT` that is at
     least :data:`BUDGET_MARGIN` x the Oracle's env steps to 80 % success and holds :data:`BUDGET_CHECKS`
-    explorer checks (``explore_every`` epochs of ``epoch_steps`` env steps each)."""
-    need = max(BUDGET_MARGIN * steps_to_80, BUDGET_CHECKS * explore_every * epoch_steps)
+    tries of the explorer (``epoch_steps`` env steps per epoch). A try at ``P = 0`` lasts until the first
+    check (every ``explore_every`` epochs) once it has lasted ``min_try_epochs``: one window without it."""
+    windows = max(1, -(-int(min_try_epochs) // explore_every))
+    need = max(BUDGET_MARGIN * steps_to_80, BUDGET_CHECKS * windows * explore_every * epoch_steps)
     return int(-(-need // BUDGET_UNIT) * BUDGET_UNIT)
 
 
