@@ -219,9 +219,9 @@ def calibration_entry(
 ) -> dict[str, Any]:
     """The calibration.json entry of ``env`` from the Oracle's curves per seed (stats ``[n, 4]``): the
     criteria from the final policies' episodes, seed by seed (:func:`criteria`), the spread of their pooled
-    statistics,
-    the success under the table's and the recalibrated criteria, then each seed's final success and its
-    curve under the recalibrated ones, and :func:`leave_one_out`; ``steps_to_80`` is the slowest seed's."""
+    statistics, the success under the table's and the recalibrated criteria, then each seed's final
+    success, its own limits and its curve under the recalibrated criteria, and :func:`leave_one_out`;
+    ``steps_to_80`` is the slowest seed's."""
     from morse.envs.mujoco_tasks import TABLE_THRESHOLDS
 
     finals = {seed: curve[-1][1] for seed, curve in curves.items()}
@@ -306,8 +306,7 @@ def _task_layout(env: str) -> tuple[int, int, int]:
 
 def _entry(env: str, curves: dict[int, list[tuple[int, np.ndarray]]]) -> dict[str, Any]:
     """:func:`calibration_entry` with the task's epoch length, the slowest seed's ``steps_to_80`` in epochs
-    (the time a known-good reward takes to show success: what ``min_try_epochs`` waits for) and the budget
-    it gives (:func:`budget`); both None where a seed never reached 80 %."""
+    and the budget it gives (:func:`budget`); both None where a seed never reached 80 %."""
     act_dim, epoch_steps, explore_every = _task_layout(env)
     row = calibration_entry(env, act_dim, curves)
     reached = row["steps_to_80"]
