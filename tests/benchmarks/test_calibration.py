@@ -144,23 +144,26 @@ def test_budget_is_the_larger_of_the_margin_and_the_explorer_checks_in_half_mill
 
 
 def test_the_tasks_criteria_and_budgets_are_the_committed_calibrations():
-    """``THRESHOLDS`` and ``BUDGETS`` are what ``results/calibration/calibration.json`` derived: a
-    re-calibration that is not carried into the tasks (or the reverse) fails here."""
+    """``THRESHOLDS``, ``BUDGETS`` and ``MIN_TRY_EPOCHS`` are what ``results/calibration/calibration.json``
+    derived: a re-calibration that is not carried into the tasks (or the reverse) fails here."""
     import json
     from pathlib import Path
 
-    from morse.envs.mujoco_tasks import BUDGETS, THRESHOLDS, Thresholds
+    from morse.envs.mujoco_tasks import BUDGETS, MIN_TRY_EPOCHS, THRESHOLDS, Thresholds, mujoco_task
 
     path = Path(__file__).resolve().parents[2] / "results" / "calibration" / "calibration.json"
     data = json.loads(path.read_text())
     assert data["deterministic"] is True and "-dirty" not in data["commit"]
     entries = {e["env"]: e for e in data["envs"]}
-    assert set(entries) == set(THRESHOLDS) == set(BUDGETS)
+    assert set(entries) == set(THRESHOLDS) == set(BUDGETS) == set(MIN_TRY_EPOCHS)
     for env, e in entries.items():
         assert min(e["seeds"]) >= 100, f"{env}: calibrated on a reported seed {e['seeds']}"
         rec = e["recalibrated"]
         assert THRESHOLDS[env] == Thresholds(rec["x_final"], rec["ctrl"], rec["ctrl_mean"]), env
         assert BUDGETS[env] == e["budget"], env
+        assert MIN_TRY_EPOCHS[env] == e["try_epochs"], env
+        defaults = mujoco_task(env, "hard").defaults
+        assert (defaults["total_steps"], defaults["min_try_epochs"]) == (e["budget"], e["try_epochs"]), env
         assert rec["oracle_success"] >= 0.9, env
 
 
@@ -184,15 +187,20 @@ def test_leave_one_out_exposes_a_seed_whose_oracle_pushes_harder_than_the_others
     assert leave_one_out("walker2d", 6, {100: finals[100]}, 0.8) == []
 
 
-def test_entry_gives_the_oracles_epochs_to_80_percent_and_the_budget_from_it():
+def test_entry_gives_the_oracles_epochs_to_80_percent_the_minimum_try_and_the_budget_from_them():
+    """The budget waits for the slowest seed; the minimum try is the median seed's epochs to 80 %."""
     from morse.benchmarks.calibration import _entry, budget
 
     g = np.random.default_rng(5)
     good = _stats(g.normal(15.0, 0.3, 320), g.uniform(0.5, 1.0, 320))
     bad = _stats(np.zeros(100), np.ones(100))
-    e = _entry("halfcheetah", {100: [(500_000, bad), (1_000_000, good)], 101: [(500_000, good)]})
+    slow = [(500_000, bad), (1_000_000, good)]
+    e = _entry("halfcheetah", {100: slow, 101: [(500_000, good)], 102: [(500_000, good)]})
     n = e["epoch_steps"]
     assert e["steps_to_80"] == 1_000_000 and e["epochs_to_80"] == -(-1_000_000 // n)
-    assert e["budget"] == budget(1_000_000, n, 25)
+    assert e["try_epochs"] == -(-500_000 // n) < e["epochs_to_80"]
+    assert e["budget"] == budget(1_000_000, n, 25, e["try_epochs"])
+    e2 = _entry("halfcheetah", {100: slow, 101: slow, 102: [(500_000, good)]})
+    assert e2["try_epochs"] == e2["epochs_to_80"] and e2["budget"] > e["budget"]
     never = _entry("halfcheetah", {100: [(500_000, bad)]})
-    assert never["epochs_to_80"] is None and never["budget"] is None
+    assert never["epochs_to_80"] is None and never["try_epochs"] is None and never["budget"] is None

@@ -305,16 +305,23 @@ def _task_layout(env: str) -> tuple[int, int, int]:
 
 
 def _entry(env: str, curves: dict[int, list[tuple[int, np.ndarray]]]) -> dict[str, Any]:
-    """:func:`calibration_entry` with the task's epoch length, the slowest seed's ``steps_to_80`` in epochs
-    and the budget it gives (:func:`budget`); both None where a seed never reached 80 %."""
+    """:func:`calibration_entry` with the task's epoch length, the slowest seed's ``steps_to_80`` in epochs,
+    the explorer's minimum try ``try_epochs`` (the upper-median seed's epochs to 80 %: how long a known-good
+    reward takes to show success on a typical seed) and the budget they give (:func:`budget`); all None
+    where a seed never reached 80 %."""
     act_dim, epoch_steps, explore_every = _task_layout(env)
     row = calibration_entry(env, act_dim, curves)
     reached = row["steps_to_80"]
+    if reached is None:
+        return {**row, "epoch_steps": epoch_steps, "epochs_to_80": None, "try_epochs": None, "budget": None}
+    per_seed = sorted(-(-s["steps_to_80"] // epoch_steps) for s in row["per_seed"])
+    try_epochs = per_seed[len(per_seed) // 2]
     return {
         **row,
         "epoch_steps": epoch_steps,
-        "epochs_to_80": None if reached is None else -(-reached // epoch_steps),
-        "budget": None if reached is None else budget(reached, epoch_steps, explore_every),
+        "epochs_to_80": -(-reached // epoch_steps),
+        "try_epochs": try_epochs,
+        "budget": budget(reached, epoch_steps, explore_every, try_epochs),
     }
 
 
@@ -372,8 +379,10 @@ def calibrate(args: argparse.Namespace) -> int:
         "limit binds), ctrl_mean: the 95th percentile of the per-episode mean ||a||^2; the criteria: the "
         "most lenient over the seeds (lowest x, highest limits), so that every seed's Oracle passes >= 90 %; "
         "leave_one_out: each seed judged by the other seeds' criteria; each seed's curve "
-        "judges its kept policies by those criteria; budget: the smallest multiple of 0.5M env steps that is "
-        ">= 1.5 x the slowest seed's steps to 80 % success and holds 4 x explore_every epochs"
+        "judges its kept policies by those criteria; try_epochs (the explorer's minimum try): the "
+        "upper-median seed's epochs to 80 % success; budget: the smallest multiple of 0.5M env steps that "
+        "is >= 1.5 x the slowest seed's steps to 80 % success and holds 4 tries (a try: try_epochs rounded "
+        "up to whole explore_every windows, at least one)"
     )
     write_calibration(out, rows, command_line(args), protocol)
     print(out.read_text())

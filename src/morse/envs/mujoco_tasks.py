@@ -56,7 +56,10 @@ THRESHOLDS = {
 }
 #: Env steps per run (the task default and the headline's budget), by
 #: :func:`morse.benchmarks.calibration.budget` from the same calibration.
-BUDGETS = {"halfcheetah": 2_000_000, "hopper": 2_000_000, "walker2d": 3_500_000}
+BUDGETS = {"halfcheetah": 5_000_000, "hopper": 2_000_000, "walker2d": 3_500_000}
+#: The explorer's minimum try (the task default ``min_try_epochs``): the calibrated Oracle's epochs to 80 %
+#: success on its median seed, from the same calibration (``try_epochs``).
+MIN_TRY_EPOCHS = {"halfcheetah": 60, "hopper": 15, "walker2d": 45}
 
 _SPECS: dict[str, dict[str, Any]] = {
     "halfcheetah": {
@@ -142,9 +145,10 @@ def mujoco_task(name: str, level: str = "easy", thresholds: Thresholds | None = 
             "n_steps": 512,
             "grad_every": hp["grad_every"],
             "explore_every": hp["explore_every"],
-            # Under the Oracle's weights success shows within 5 of a 10-epoch window (Hopper), so the
-            # ``morse`` gate only waits for weights with P > 0 (see OuterLoop._inner_still_improving).
+            # The ``morse`` gate waits for weights with P > 0, and at P = 0 judges a try once it has lasted
+            # as long as the Oracle's weights take to show success (see OuterLoop._inner_still_improving).
             "wait_needs_success": True,
+            "min_try_epochs": MIN_TRY_EPOCHS[name],
             "episode_steps": EPISODE_STEPS,
             "total_steps": BUDGETS[name],
             "ppo_config": {"n_epochs": hp["n_epochs"]},
