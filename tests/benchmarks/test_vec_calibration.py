@@ -1,5 +1,6 @@
-"""The Isaac-half tasks' criteria from episode statistics: 95th percentiles, rounded up, survival required;
-the quadcopter's entry as before the calibration became generic, and a tiny Go1 calibration end to end."""
+"""The Isaac-half tasks' criteria from episode statistics: 95th percentiles, rounded up, survival required,
+seed by seed (the most lenient seed's limits); the generic rollout against the quadcopter's, and a tiny Go1
+calibration end to end."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from morse.benchmarks.vec_calibration import (
     calibration_entry,
     criteria,
     criterion_fields,
+    leave_one_out,
     oracle_curve,
     rollout_stats,
     success,
@@ -54,7 +56,7 @@ def _stats(rng, n, ang):
     return np.column_stack([np.ones(n), rng.uniform(0, 0.5, n), rng.uniform(2, 8, n), rng.uniform(*ang, n)])
 
 
-def test_criteria_pool_the_seeds_final_policies_and_judge_each_seed_by_them():
+def test_criteria_take_each_limit_from_the_most_lenient_seed_and_judge_each_seed_by_them():
     rng = np.random.default_rng(1)
     calm, spinning = _stats(rng, 400, (150, 250)), _stats(rng, 400, (300, 450))
     curves = {
@@ -62,63 +64,35 @@ def test_criteria_pool_the_seeds_final_policies_and_judge_each_seed_by_them():
         101: [(10, calm[:200]), (20, spinning)],
     }
     entry = calibration_entry("quadcopter", QUAD, curves)
-    pooled_q = np.quantile(np.concatenate([calm, spinning])[:, 3], 0.95)
-    assert pooled_q <= entry["recalibrated"]["ang_vel"] <= pooled_q * 1.1  # not seed 100's alone
+    spin_q = np.quantile(spinning[:, 3], 0.95)
+    assert spin_q <= entry["recalibrated"]["ang_vel"] <= spin_q * 1.1  # the spinning seed's own limit
     assert entry["seeds"] == [100, 101] and entry["episodes"] == 800
     by_seed = {s["seed"]: s for s in entry["per_seed"]}
+    assert by_seed[101]["own_limits"]["ang_vel"] == entry["recalibrated"]["ang_vel"]
+    assert by_seed[100]["own_limits"]["ang_vel"] < entry["recalibrated"]["ang_vel"]
+    for key in QUAD:
+        assert entry["recalibrated"][key] == max(s["own_limits"][key] for s in entry["per_seed"])
     assert by_seed[100]["curve"][0]["success"] == 0.0 and by_seed[100]["steps_to_80"] == 20
     assert by_seed[101]["steps_to_80"] == 10  # its early, calm policy already passes
     assert entry["steps_to_80"] == 20  # the budget must suit every seed
-    assert entry["passes_floor"] == (min(s["oracle_success"] for s in entry["per_seed"]) >= 0.8)
+    assert min(s["oracle_success"] for s in entry["per_seed"]) >= 0.8 and entry["passes_floor"]
 
 
-def _synthetic_curves() -> dict[int, list[tuple[int, np.ndarray]]]:
-    rng = np.random.default_rng(7)
-
-    def stats(n: int, ang: tuple[float, float]) -> np.ndarray:
-        surv = rng.random(n) > 0.1
-        return np.column_stack(
-            [surv, rng.uniform(0, 2, n), rng.uniform(1, 12, n), rng.uniform(*ang, n)]
-        ).astype(float)
-
-    return {
-        100: [(10, stats(12, (300, 600))), (20, stats(24, (100, 260)))],
-        101: [(10, stats(12, (150, 280))), (20, stats(24, (120, 300)))],
-    }
-
-
-#: ``quadcopter_calibration.calibration_entry(_synthetic_curves())`` of the code before it became generic,
-#: its ``*_integral`` spreads now under ``statistics``.
-OLD_ENTRY = {
-    "env": "quadcopter", "seeds": [100, 101], "steps": 20, "episodes": 48, "deterministic": True,
-    "survival_rate": 0.875,
-    "statistics": {
-        "distance": {"min": 0.053404700172569264, "mean": 1.0304001431411771, "max": 1.8896090596136819},
-        "lin_vel": {"min": 1.0569675239697536, "mean": 5.766916156954158, "max": 11.267613315381714},
-        "ang_vel": {"min": 102.2833903495377, "mean": 195.9883143236469, "max": 283.1506257720463},
-    },
-    "recalibrated": {
-        "distance": 1.9, "lin_vel": 11.0, "ang_vel": 270.0, "oracle_success": 0.7916666666666666,
-    },
-    "passes_floor": False,
-    "per_seed": [
-        {"seed": 100, "steps": 20, "oracle_success": 0.8333333333333334,
-         "curve": [{"steps": 10, "success": 0.0}, {"steps": 20, "success": 0.8333333333333334}],
-         "steps_to_80": 20},
-        {"seed": 101, "steps": 20, "oracle_success": 0.75,
-         "curve": [{"steps": 10, "success": 0.8333333333333334}, {"steps": 20, "success": 0.75}],
-         "steps_to_80": 10},
-    ],
-    "steps_to_80": 20,
-}  # fmt: skip
-
-
-def test_the_quadcopters_entry_is_the_one_the_quadcopter_only_code_wrote():
-    assert criterion_fields("quadcopter") == QUAD
-    entry = calibration_entry("quadcopter", QUAD, _synthetic_curves())
-    assert list(entry) == list(OLD_ENTRY)
-    assert entry == OLD_ENTRY  # exact: same floats, same key order in recalibrated
-    assert list(entry["recalibrated"]) == [*QUAD, "oracle_success"]
+def test_a_seed_that_flies_harder_than_the_others_passes_the_seed_by_seed_rule_and_fails_a_pool():
+    """Pooled percentiles of three calm seeds and one that spins harder sit inside the calm seeds' range:
+    the odd seed fails them; the most lenient seed's limits pass it, and leave-one-out exposes it."""
+    rng = np.random.default_rng(3)
+    finals = {s: _stats(rng, 400, (150, 250)) for s in (100, 101, 102)}
+    finals[103] = _stats(rng, 400, (240, 330))
+    pooled = criteria(np.concatenate(list(finals.values())), QUAD)
+    assert success(finals[103], pooled, QUAD) < 0.8
+    entry = calibration_entry("quadcopter", QUAD, {s: [(10, st)] for s, st in finals.items()})
+    assert all(s["oracle_success"] >= 0.8 for s in entry["per_seed"]) and entry["passes_floor"]
+    loo = {r["seed"]: r["oracle_success"] for r in entry["leave_one_out"]}
+    assert loo[103] < 0.8 and min(loo[s] for s in (100, 101, 102)) >= 0.8
+    assert leave_one_out({100: finals[100]}, QUAD) == []
+    with pytest.raises(ValueError, match="no seed"):
+        criteria([], QUAD)
 
 
 def test_quadcopter_rollout_stats_are_the_ones_read_from_the_env_and_term_sums():

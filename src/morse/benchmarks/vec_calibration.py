@@ -9,11 +9,14 @@ fresh episodes. The task's VecEnv says what its criteria are
 ``ended_criteria()`` reports each ended episode's statistic of that name (the quadcopter: ``sum |p - p*| dt``,
 ``sum |v_b|^2 dt``, ``sum |w_b|^2 dt``; the Go1: ``mean_t |v*_xy - v_xy|``, ``sum_t |a_t - a_{t-1}|^2``). An
 episode succeeds when it survives to the time limit and every statistic is below its limit. The Oracle is
-trained on each of ``--calibration-seeds`` (held-out seeds, 100-102 by default: the experiments report 0-7),
-and each limit is set at the 95th percentile of the pooled surviving episodes of the seeds' final policies
-(rounded up to two significant digits), so that the Oracle passes all of them together in most of its episodes
-(>= 80 % is the issue's floor) whichever seed trained it; the env steps to 80 % success of each seed's kept
-policies under those criteria set the experiment's budget.
+trained on each of ``--calibration-seeds`` (held-out seeds, 100-102 by default: the experiments report 0-7).
+Each seed's own limits are the 95th percentiles of its final policy's surviving episodes (rounded up to two
+significant digits); the criteria are the most lenient over the seeds (each limit the highest seed's), as
+:mod:`morse.benchmarks.calibration` does for the MuJoCo tasks, so that the Oracle passes all of them together
+in most of its episodes (>= 80 % is the issue's floor) whichever seed trained it. A pool of all seeds'
+episodes holds for the typical seed only: one whose Oracle flies harder than the others fails the pooled
+percentiles (``leave_one_out`` shows how the rule holds on a seed it did not see). The env steps to 80 %
+success of each seed's kept policies under the criteria set the experiment's budget.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -111,12 +115,38 @@ def rollout_stats(learner: Any, task: Any, n: int, seed: int) -> np.ndarray:
     return stats
 
 
-def criteria(stats: np.ndarray, fields: tuple[str, ...]) -> dict[str, float]:
-    """The limits ``{field: limit}`` from the final policies' episode statistics ``[n, 1 + F]`` (see the
-    module docstring)."""
+def _seed_limits(stats: np.ndarray, fields: tuple[str, ...]) -> dict[str, float]:
+    """One seed's own limits ``{field: limit}`` from its final policy's episodes ``[n, 1 + F]``."""
     surv = stats[:, 0] > 0
     pool = stats[surv] if surv.any() else stats
     return {k: _round_up(float(np.quantile(pool[:, j + 1], QUANTILE))) for j, k in enumerate(fields)}
+
+
+def criteria(stats: np.ndarray | Sequence[np.ndarray], fields: tuple[str, ...]) -> dict[str, float]:
+    """The limits ``{field: limit}`` from the final policies' episode statistics: one seed's ``[n, 1 + F]``
+    or a sequence of them, one per seed; each limit is the highest of the seeds' own (see the module
+    docstring).
+
+    Raises:
+        ValueError: No seed's statistics.
+    """
+    seeds = [stats] if isinstance(stats, np.ndarray) else list(stats)
+    if not seeds:
+        raise ValueError("no seed's statistics to calibrate from")
+    own = [_seed_limits(st, fields) for st in seeds]
+    return {k: max(o[k] for o in own) for k in fields}
+
+
+def leave_one_out(finals: dict[int, np.ndarray], fields: tuple[str, ...]) -> list[dict[str, Any]]:
+    """For each seed, the criteria from the other seeds' final episodes and this seed's Oracle success
+    under them (``[]`` with fewer than two seeds)."""
+    if len(finals) < 2:
+        return []
+    out = []
+    for seed in sorted(finals):
+        crit = criteria([finals[s] for s in sorted(finals) if s != seed], fields)
+        out.append({"seed": seed, "criteria": crit, "oracle_success": success(finals[seed], crit, fields)})
+    return out
 
 
 def success(stats: np.ndarray, crit: dict[str, float], fields: tuple[str, ...]) -> float:
@@ -160,11 +190,13 @@ def calibration_entry(
     env: str, fields: tuple[str, ...], curves: dict[int, list[tuple[int, np.ndarray]]]
 ) -> dict[str, Any]:
     """The calibration.json entry of ``env`` from the Oracle's curves per seed (stats ``[n, 1 + F]``,
-    columns survival then ``fields``): the criteria from the pooled final policies, the spread of each
-    statistic over the surviving pooled episodes, then each seed's final success and its curve under them."""
+    columns survival then ``fields``): the criteria from the final policies, seed by seed (:func:`criteria`),
+    the spread of each statistic over the surviving pooled episodes, then each seed's final success, its own
+    limits and its curve under the criteria, and :func:`leave_one_out`; ``steps_to_80`` is the slowest
+    seed's."""
     finals = {seed: curve[-1][1] for seed, curve in curves.items()}
-    pooled = np.concatenate(list(finals.values()))
-    crit = criteria(pooled, fields)
+    pooled = np.concatenate([finals[s] for s in sorted(finals)])
+    crit = criteria([finals[s] for s in sorted(finals)], fields)
     per_seed = []
     for seed, curve in sorted(curves.items()):
         succ_curve = [{"steps": s, "success": success(st, crit, fields)} for s, st in curve]
@@ -173,6 +205,7 @@ def calibration_entry(
                 "seed": seed,
                 "steps": curve[-1][0],
                 "oracle_success": success(finals[seed], crit, fields),
+                "own_limits": _seed_limits(finals[seed], fields),
                 "curve": succ_curve,
                 "steps_to_80": next((c["steps"] for c in succ_curve if c["success"] >= PASS), None),
             }
@@ -183,6 +216,7 @@ def calibration_entry(
     return {
         "env": env,
         "seeds": sorted(curves),
+        "leave_one_out": leave_one_out(finals, fields),
         "steps": max(s["steps"] for s in per_seed),
         "episodes": len(pooled),
         "deterministic": True,
@@ -230,9 +264,10 @@ def calibrate(args: argparse.Namespace) -> int:
         f"calibration_every steps ({curve_episodes(episodes)} fresh episodes; {episodes} at the end); each "
         "limit (one per field of the env's Criteria, the episode statistic its VecEnv's ended_criteria() "
         "reports: quadcopter sum |p - p*| dt, sum |v_b|^2 dt, sum |w_b|^2 dt; go1 mean_t |v*_xy - v_xy|, "
-        "sum_t |a_t - a_t-1|^2) at the 95th percentile of the pooled surviving episodes of the seeds' final "
-        "policies, rounded up to two significant digits; success also needs survival to the time limit; "
-        "each seed's curve judges its kept policies by those criteria"
+        "sum_t |a_t - a_t-1|^2) per seed at the 95th percentile of its final policy's surviving episodes, "
+        "rounded up to two significant digits; the criteria: the most lenient over the seeds (each limit "
+        "the highest seed's); success also needs survival to the time limit; leave_one_out: each seed "
+        "judged by the other seeds' criteria; each seed's curve judges its kept policies by the criteria"
     )
     write_calibration(out, rows, command_line(args), protocol)
     print(out.read_text())
