@@ -155,4 +155,5 @@ def test_the_isaac_experiment_runs_the_quadcopter_and_writes_its_report(tmp_path
     }  # fmt: skip
     for name in ("table.md", "success_quadcopter_hard.png", "landscape_quadcopter_hard.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
+    assert (tmp_path / "out" / "table.md").read_text().startswith("# quadcopter (PPO inner loop)")
     capsys.readouterr()

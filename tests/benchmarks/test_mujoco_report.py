@@ -49,6 +49,7 @@ def test_report_writes_table_and_figures(tmp_path):
     }
     write_report(data, tmp_path, "morse experiment mujoco --report-only")
     table = (tmp_path / "table.md").read_text()
+    assert table.startswith("# hopper (PPO inner loop)\n")  # titled by its envs, not by one family
     assert "| hopper | hard | MORSE |" in table and "| hopper | hard | Gradient |" in table
     landing_file = json.loads((tmp_path / "landing.json").read_text())
     assert landing_file["command"] == "morse experiment mujoco --report-only" and landing_file["commit"]

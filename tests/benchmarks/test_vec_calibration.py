@@ -177,3 +177,36 @@ def test_a_tiny_go1_calibration_sets_each_limit_at_the_95th_percentile_of_its_ep
         assert entry["recalibrated"][k] == _round_up(float(np.quantile(pool[:, j + 1], 0.95)))
     assert entry["survival_rate"] == surv.mean()
     assert entry["recalibrated"]["oracle_success"] == success(final, entry["recalibrated"], fields)
+
+
+def test_the_budget_follows_the_slowest_seed_by_the_mujoco_tasks_rule():
+    from morse.benchmarks.calibration import budget
+    from morse.benchmarks.vec_calibration import _with_budget
+
+    row = _with_budget("quadcopter", {"steps_to_80": 960_000})
+    assert row["epoch_steps"] == 50 * 24  # the paper's 50 envs, 24-step rollouts
+    assert row["budget"] == budget(960_000, 1200, 100) == 1_500_000
+    assert _with_budget("quadcopter", {"steps_to_80": None})["budget"] is None
+
+
+@pytest.mark.parametrize(
+    ("env", "path"),
+    [("quadcopter", "calibration_isaac/calibration.json"), ("reach", "calibration_yam/calibration.json")],
+)
+def test_the_tasks_criteria_and_budgets_are_the_committed_calibrations(env, path):
+    """The criteria and budget a calibrated Isaac-half task uses are what its committed calibration
+    derived: a re-calibration not carried into the task (or the reverse) fails here."""
+    import dataclasses
+    from pathlib import Path
+
+    from morse.envs import quadcopter, yam_tasks
+    from morse.tasks.registry import make_task
+
+    data = json.loads((Path(__file__).resolve().parents[2] / "results" / path).read_text())
+    assert data["deterministic"] is True and "-dirty" not in data["commit"]
+    [entry] = [e for e in data["envs"] if e["env"] == env]
+    assert min(entry["seeds"]) >= 100 and entry["passes_floor"], env
+    crit = quadcopter.CRITERIA if env == "quadcopter" else yam_tasks.CRITERIA[env]
+    limits = {k: v for k, v in entry["recalibrated"].items() if k != "oracle_success"}
+    assert dataclasses.asdict(crit) == limits
+    assert make_task(env, level="hard").defaults["total_steps"] == entry["budget"]

@@ -239,8 +239,9 @@ def write_report(
     meta = {"command": command, **provenance.current(), "rows": rows_from}
     old = "(rows from before per-row commands: see this file's git history)"
     commands = sorted({r.get("command", old) for r in runs}) or [data["command"]]
+    envs = sorted({r["env"] for r in data["summary"]}) or sorted({r["env"] for r in runs})
     lines = [
-        "# MuJoCo (PPO inner loop, 100-step episodes)",
+        f"# {', '.join(envs) or 'No runs'} (PPO inner loop)",
         "",
         provenance.describe(rows_from),
         "",

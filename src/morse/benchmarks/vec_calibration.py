@@ -16,7 +16,8 @@ significant digits); the criteria are the most lenient over the seeds (each limi
 in most of its episodes (>= 80 % is the issue's floor) whichever seed trained it. A pool of all seeds'
 episodes holds for the typical seed only: one whose Oracle flies harder than the others fails the pooled
 percentiles (``leave_one_out`` shows how the rule holds on a seed it did not see). The env steps to 80 %
-success of each seed's kept policies under the criteria set the experiment's budget.
+success of the slowest seed's kept policies under the criteria set the experiment's budget
+(:func:`morse.benchmarks.calibration.budget`, the MuJoCo tasks' rule).
 """
 
 from __future__ import annotations
@@ -30,7 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from morse.benchmarks.calibration import _train_keeping_policies, oracle_config, write_calibration
+from morse.benchmarks.calibration import (
+    _train_keeping_policies,
+    budget,
+    oracle_config,
+    write_calibration,
+)
 from morse.utils.io import command_line
 
 FINAL_EPISODES = 400
@@ -229,6 +235,18 @@ def calibration_entry(
     }
 
 
+def _with_budget(env: str, row: dict[str, Any]) -> dict[str, Any]:
+    """``row`` with the task's env steps per epoch and the budget of its experiments (None where a seed
+    never reached 80 %)."""
+    from morse.trainer.config import TrainConfig
+
+    task = _easy_task(env)
+    cfg = TrainConfig(**{**TrainConfig.task_defaults(task.defaults), "task": env})
+    reached = row["steps_to_80"]
+    run_budget = None if reached is None else budget(reached, cfg.steps_per_epoch, cfg.explore_every)
+    return {**row, "epoch_steps": cfg.steps_per_epoch, "budget": run_budget}
+
+
 def _curve_job(job: tuple[str, int, int, int, str, int]) -> list[tuple[int, np.ndarray]]:
     return oracle_curve(*job)
 
@@ -255,7 +273,7 @@ def calibrate(args: argparse.Namespace) -> int:
     jobs = [(env, steps, every, seed, args.runs_dir, episodes) for env, seed in keys]
     done = dict(imap_processes(_curve_job, jobs, args.workers))  # {job index: curve}
     rows = [
-        calibration_entry(env, fields[env], {seed: done[keys.index((env, seed))] for seed in seeds})
+        _with_budget(env, calibration_entry(env, fields[env], {s: done[keys.index((env, s))] for s in seeds}))
         for env in envs
     ]
     protocol = (
@@ -267,7 +285,9 @@ def calibrate(args: argparse.Namespace) -> int:
         "sum_t |a_t - a_t-1|^2) per seed at the 95th percentile of its final policy's surviving episodes, "
         "rounded up to two significant digits; the criteria: the most lenient over the seeds (each limit "
         "the highest seed's); success also needs survival to the time limit; leave_one_out: each seed "
-        "judged by the other seeds' criteria; each seed's curve judges its kept policies by the criteria"
+        "judged by the other seeds' criteria; each seed's curve judges its kept policies by the criteria; "
+        "budget: the smallest multiple of 0.5M env steps that is >= 1.5 x the slowest seed's steps to 80 % "
+        "success and holds 4 x explore_every epochs"
     )
     write_calibration(out, rows, command_line(args), protocol)
     print(out.read_text())
