@@ -340,12 +340,12 @@ class QuadcopterEnvs(VecEnv):
         self.dist_int = state["dist_int"].to(dev).clone()
 
 
-#: The criteria calibrated by ``morse experiment isaac --calibrate`` (results/calibration_isaac/): the
-#: 95th percentiles of the deterministic episodes of the Oracle's final policies (2.4M env steps) on the
-#: held-out seeds 100-102, pooled.
-CRITERIA = Criteria(distance=1.7, lin_vel=11.0, ang_vel=270.0)
-#: Env steps per run: the calibration's length, 2.2x the slowest seed's steps to 80 % success (1.08M).
-BUDGET = 2_400_000
+#: The criteria calibrated by ``morse experiment isaac --calibrate`` (results/calibration_isaac/, rule in
+#: :mod:`morse.benchmarks.vec_calibration`): from the deterministic episodes of the Oracle's final policies
+#: (2.4M env steps) on the held-out seeds 100-102, seed by seed.
+CRITERIA = Criteria(distance=1.8, lin_vel=12.0, ang_vel=290.0)
+#: Env steps per run, by :func:`morse.benchmarks.calibration.budget` from the same calibration.
+BUDGET = 1_500_000
 
 #: Weight boxes of the two levels (as the MuJoCo tasks': the paper's Easy and Hard).
 LEVELS = {"easy": (0.0, 1.0), "hard": (-1.0, 1.0)}

@@ -19,13 +19,13 @@ TABLE_CRITERIA = {
 #: the table's for lift, until its calibration.
 CRITERIA = {
     "reach": ReachCriteria(
-        position_error=0.035, fine_shortfall=0.31, orientation_error=0.26, action_rate=1200.0
+        position_error=0.037, fine_shortfall=0.33, orientation_error=0.3, action_rate=2200.0
     ),
     "lift": TABLE_CRITERIA["lift"],
 }
-#: Env steps per run, per task: reach 1.5 x the calibrated Oracle's steps to 80 % success, rounded up to a
-#: multiple of 0.5M (``results/calibration_yam/calibration.json``); lift the uncalibrated tasks' 10M (as the
-#: Go1's) until its calibration measures them.
+#: Env steps per run, per task: reach by :func:`morse.benchmarks.calibration.budget` from its calibration
+#: (``results/calibration_yam/calibration.json``); lift the uncalibrated tasks' 10M (as the Go1's) until its
+#: calibration measures them.
 BUDGET = {"reach": 3_000_000, "lift": 10_000_000}
 #: ``tab:hyperparameter``: PPO epochs, weight-step interval and exploration interval (in epochs).
 SCHEDULE = {"reach": (20, 20, 250), "lift": (20, 50, 500)}
