@@ -5,8 +5,8 @@ Gymnasium v5 environments with 100-step episodes. Terms: ``forward`` (dx/dt, the
 ``ctrl`` (``-||a||^2`` of the action as applied, i.e. clipped to [-1, 1]) and, for Hopper and Walker2d,
 ``survival`` (+1 per step; the env terminates when unhealthy). Success: the episode survives all 100 steps,
 its final ``x_position`` is beyond the task's threshold, and ``||a_t||^2`` stays within the control
-threshold at every step (Hopper: the episode's mean ``||a_t||^2``, see ``THRESHOLDS``). Oracle weights are
-the table's.
+threshold at every step (Hopper and Walker2d: also the episode's mean ``||a_t||^2``, see ``THRESHOLDS``).
+Oracle weights are the table's.
 
 Thresholds: ``TABLE_THRESHOLDS`` are the paper's; ``THRESHOLDS`` are the ones used, from the paper's
 protocol (App. A.2) with deterministic evaluation (``results/calibration/calibration.json``).
@@ -47,12 +47,13 @@ TABLE_THRESHOLDS = {
 #: Thresholds in use: ``morse experiment mujoco --calibrate`` (``results/calibration/calibration.json``,
 #: rule in :mod:`morse.benchmarks.calibration`) from the Oracle's mean-action episodes on held-out seeds.
 #: Hopper and Walker2d keep the paper's x > 0.8, HalfCheetah keeps the paper's x > 5 where the Oracle reaches
-#: it; control is a per-step limit on ||a_t||^2, or (Hopper, whose Oracle saturates the box at some step of
-#: every episode, so that no per-step limit binds) a limit on the episode's mean ||a_t||^2.
+#: it; control is a per-step limit on ||a_t||^2, or (Hopper and Walker2d, where a calibration seed's Oracle
+#: saturates the box at some step of its episodes, so that no per-step limit binds) a limit on the episode's
+#: mean ||a_t||^2.
 THRESHOLDS = {
     "halfcheetah": Thresholds(5.0, 1.583),
     "hopper": Thresholds(0.8, 3.0, ctrl_mean=1.97),
-    "walker2d": Thresholds(0.8, 5.287),
+    "walker2d": Thresholds(0.8, 6.0, ctrl_mean=3.487),
 }
 #: Env steps per run (the task default and the headline's budget), by
 #: :func:`morse.benchmarks.calibration.budget` from the same calibration.
