@@ -157,3 +157,16 @@ def test_the_isaac_experiment_runs_the_quadcopter_and_writes_its_report(tmp_path
         assert (tmp_path / "out" / name).stat().st_size > 0
     assert (tmp_path / "out" / "table.md").read_text().startswith("# quadcopter (PPO inner loop)")
     capsys.readouterr()
+
+
+def test_the_isaac_experiment_defaults_to_the_papers_isaac_weight_box_and_mujoco_to_hard():
+    """Sec. 5.2: Isaac Sim weights start and stay in [0, 1] (the Easy box); the MuJoCo headline is Hard."""
+    import argparse
+
+    from morse.benchmarks.mujoco import add_arguments, add_isaac_arguments
+
+    isaac, mujoco = argparse.ArgumentParser(), argparse.ArgumentParser()
+    add_isaac_arguments(isaac)
+    add_arguments(mujoco)
+    assert isaac.parse_args([]).level == ["easy"] and isaac.parse_args([]).env == ["quadcopter"]
+    assert mujoco.parse_args([]).level == ["hard"]

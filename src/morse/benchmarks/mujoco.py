@@ -52,9 +52,10 @@ def add_arguments(
     envs: tuple[str, ...] = ENVS,
     out: str = "results/mujoco",
     default_env: str = "hopper",
+    default_level: str = "hard",
 ) -> None:
     p.add_argument("--env", nargs="+", default=[default_env], choices=envs)
-    p.add_argument("--level", nargs="+", default=["hard"], choices=["easy", "hard"])
+    p.add_argument("--level", nargs="+", default=[default_level], choices=["easy", "hard"])
     p.add_argument("--methods", nargs="+", default=["Oracle", "Gradient", "MORSE"], choices=list(LABELS))
     p.add_argument("--seeds", type=int, default=3, help="run seeds 0 .. SEEDS-1")
     p.add_argument(
@@ -111,8 +112,9 @@ def add_arguments(
 
 
 def add_isaac_arguments(p: argparse.ArgumentParser) -> None:
-    """``morse experiment isaac``: the same comparison on the Isaac-half tasks (vectorised)."""
-    add_arguments(p, ISAAC_ENVS, "results/isaac_headline", default_env="quadcopter")
+    """``morse experiment isaac``: the same comparison on the Isaac-half tasks (vectorised), by default in
+    the paper's Isaac weight box [0, 1] (Sec. 5.2: Isaac Sim weights are initialised and kept there)."""
+    add_arguments(p, ISAAC_ENVS, "results/isaac_headline", default_env="quadcopter", default_level="easy")
     p.add_argument(
         "--calibration-episodes",
         type=int,
