@@ -179,14 +179,17 @@ def test_a_tiny_go1_calibration_sets_each_limit_at_the_95th_percentile_of_its_ep
     assert entry["recalibrated"]["oracle_success"] == success(final, entry["recalibrated"], fields)
 
 
-def test_the_budget_follows_the_slowest_seed_by_the_mujoco_tasks_rule():
+def test_the_minimum_try_and_the_budget_follow_the_seeds_by_the_mujoco_tasks_rule():
     from morse.benchmarks.calibration import budget
     from morse.benchmarks.vec_calibration import _with_budget
 
-    row = _with_budget("quadcopter", {"steps_to_80": 960_000})
+    seeds = [{"steps_to_80": s} for s in (960_000, 480_000, 720_000)]
+    row = _with_budget("quadcopter", {"steps_to_80": 960_000, "per_seed": seeds})
     assert row["epoch_steps"] == 50 * 24  # the paper's 50 envs, 24-step rollouts
-    assert row["budget"] == budget(960_000, 1200, 100) == 1_500_000
-    assert _with_budget("quadcopter", {"steps_to_80": None})["budget"] is None
+    assert row["try_epochs"] == 600  # the median seed's 720k steps
+    assert row["budget"] == budget(960_000, 1200, 100, 600) == 3_000_000  # 4 tries of 6 windows
+    never = _with_budget("quadcopter", {"steps_to_80": None, "per_seed": seeds[:1]})
+    assert never["budget"] is None and never["try_epochs"] is None
 
 
 @pytest.mark.parametrize(
@@ -209,4 +212,6 @@ def test_the_tasks_criteria_and_budgets_are_the_committed_calibrations(env, path
     crit = quadcopter.CRITERIA if env == "quadcopter" else yam_tasks.CRITERIA[env]
     limits = {k: v for k, v in entry["recalibrated"].items() if k != "oracle_success"}
     assert dataclasses.asdict(crit) == limits
-    assert make_task(env, level="hard").defaults["total_steps"] == entry["budget"]
+    defaults = make_task(env, level="hard").defaults
+    assert defaults["total_steps"] == entry["budget"]
+    assert (defaults["wait_needs_success"], defaults["min_try_epochs"]) == (True, entry["try_epochs"])

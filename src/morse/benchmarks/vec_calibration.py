@@ -16,8 +16,9 @@ significant digits); the criteria are the most lenient over the seeds (each limi
 in most of its episodes (>= 80 % is the issue's floor) whichever seed trained it. A pool of all seeds'
 episodes holds for the typical seed only: one whose Oracle flies harder than the others fails the pooled
 percentiles (``leave_one_out`` shows how the rule holds on a seed it did not see). The env steps to 80 %
-success of the slowest seed's kept policies under the criteria set the experiment's budget
-(:func:`morse.benchmarks.calibration.budget`, the MuJoCo tasks' rule).
+success of the seeds' kept policies under the criteria set the explorer's minimum try (the median seed's)
+and the experiment's budget (the slowest seed's; :func:`morse.benchmarks.calibration.budget`, the MuJoCo
+tasks' rule).
 """
 
 from __future__ import annotations
@@ -236,15 +237,20 @@ def calibration_entry(
 
 
 def _with_budget(env: str, row: dict[str, Any]) -> dict[str, Any]:
-    """``row`` with the task's env steps per epoch and the budget of its experiments (None where a seed
-    never reached 80 %)."""
+    """``row`` with the task's env steps per epoch, the explorer's minimum try ``try_epochs`` (the
+    upper-median seed's epochs to 80 %) and the budget of its experiments by the MuJoCo tasks' rule
+    (:func:`morse.benchmarks.calibration.budget`); both None where a seed never reached 80 %."""
     from morse.trainer.config import TrainConfig
 
     task = _easy_task(env)
     cfg = TrainConfig(**{**TrainConfig.task_defaults(task.defaults), "task": env})
-    reached = row["steps_to_80"]
-    run_budget = None if reached is None else budget(reached, cfg.steps_per_epoch, cfg.explore_every)
-    return {**row, "epoch_steps": cfg.steps_per_epoch, "budget": run_budget}
+    epoch = cfg.steps_per_epoch
+    if row["steps_to_80"] is None:
+        return {**row, "epoch_steps": epoch, "try_epochs": None, "budget": None}
+    per_seed = sorted(-(-s["steps_to_80"] // epoch) for s in row["per_seed"])
+    try_epochs = per_seed[len(per_seed) // 2]
+    run_budget = budget(row["steps_to_80"], epoch, cfg.explore_every, try_epochs)
+    return {**row, "epoch_steps": epoch, "try_epochs": try_epochs, "budget": run_budget}
 
 
 def _curve_job(job: tuple[str, int, int, int, str, int]) -> list[tuple[int, np.ndarray]]:
@@ -286,8 +292,9 @@ def calibrate(args: argparse.Namespace) -> int:
         "rounded up to two significant digits; the criteria: the most lenient over the seeds (each limit "
         "the highest seed's); success also needs survival to the time limit; leave_one_out: each seed "
         "judged by the other seeds' criteria; each seed's curve judges its kept policies by the criteria; "
-        "budget: the smallest multiple of 0.5M env steps that is >= 1.5 x the slowest seed's steps to 80 % "
-        "success and holds 4 x explore_every epochs"
+        "try_epochs (the explorer's minimum try): the upper-median seed's epochs to 80 % success; budget: "
+        "the smallest multiple of 0.5M env steps that is >= 1.5 x the slowest seed's steps to 80 % success "
+        "and holds 4 tries (a try: try_epochs rounded up to whole explore_every windows, at least one)"
     )
     write_calibration(out, rows, command_line(args), protocol)
     print(out.read_text())

@@ -21,6 +21,7 @@ def isaac_defaults(
     lr: float,
     grad_every: int,
     explore_every: int,
+    min_try_epochs: int | None = None,
 ) -> dict[str, Any]:
     """A task's ``defaults`` under the paper's Isaac settings.
 
@@ -32,11 +33,17 @@ def isaac_defaults(
         lr: PPO's initial learning rate (adapted to the KL target).
         grad_every: Epochs between weight steps.
         explore_every: Epochs between exploration checks.
+        min_try_epochs: For a calibrated task, the explorer's minimum try (its calibration's
+            ``try_epochs``): the ``morse`` gate then waits only for weights with ``P > 0`` and judges a try at
+            ``P = 0`` once it has lasted this long (``wait_needs_success``, as the MuJoCo tasks'). None: the
+            gate's defaults.
 
     Returns:
         The ``defaults`` dict of a :class:`~morse.tasks.task.Task`, a fresh ``ppo_config`` each call.
     """
+    gate = {} if min_try_epochs is None else {"wait_needs_success": True, "min_try_epochs": min_try_epochs}
     return {
+        **gate,
         "algo": "ppo",
         "n_envs": num_envs,
         "n_steps": N_STEPS,

@@ -345,7 +345,10 @@ class QuadcopterEnvs(VecEnv):
 #: (2.4M env steps) on the held-out seeds 100-102, seed by seed.
 CRITERIA = Criteria(distance=1.8, lin_vel=12.0, ang_vel=290.0)
 #: Env steps per run, by :func:`morse.benchmarks.calibration.budget` from the same calibration.
-BUDGET = 1_500_000
+BUDGET = 3_000_000
+#: The explorer's minimum try (the task default ``min_try_epochs``), from the same calibration
+#: (``try_epochs``: the Oracle's epochs to 80 % success on its median seed).
+MIN_TRY_EPOCHS = 600
 
 #: Weight boxes of the two levels (as the MuJoCo tasks': the paper's Easy and Hard).
 LEVELS = {"easy": (0.0, 1.0), "hard": (-1.0, 1.0)}
@@ -358,7 +361,8 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
 
     Training defaults follow the paper's Isaac settings (App. A, ``tab:hyperparameter``): 50 parallel envs,
     lr 5e-4 adapted to a KL of 0.01, value coefficient 1.0, entropy 0.01, 5 PPO epochs per batch, a weight
-    step every 20 epochs and an exploration check every 100.
+    step every 20 epochs and an exploration check every 100; a try at ``P = 0`` is judged once it has lasted
+    :data:`MIN_TRY_EPOCHS`.
 
     Args:
         level: ``"easy"`` (weights in ``[0, 1]``) or ``"hard"`` (``[-1, 1]``).
@@ -394,5 +398,6 @@ def quadcopter_task(level: str = "easy", criteria: Criteria | None = None, num_e
             lr=5e-4,
             grad_every=20,
             explore_every=100,
+            min_try_epochs=MIN_TRY_EPOCHS,
         ),
     )

@@ -26,7 +26,10 @@ CRITERIA = {
 #: Env steps per run, per task: reach by :func:`morse.benchmarks.calibration.budget` from its calibration
 #: (``results/calibration_yam/calibration.json``); lift the uncalibrated tasks' 10M (as the Go1's) until its
 #: calibration measures them.
-BUDGET = {"reach": 3_000_000, "lift": 10_000_000}
+BUDGET = {"reach": 6_000_000, "lift": 10_000_000}
+#: The explorer's minimum try per calibrated task (the task default ``min_try_epochs``): its calibration's
+#: ``try_epochs`` (the Oracle's epochs to 80 % success on its median seed); lift keeps the gate's defaults.
+MIN_TRY_EPOCHS = {"reach": 1248}
 #: ``tab:hyperparameter``: PPO epochs, weight-step interval and exploration interval (in epochs).
 SCHEDULE = {"reach": (20, 20, 250), "lift": (20, 50, 500)}
 
@@ -97,5 +100,6 @@ def yam_task(
             lr=1e-3,
             grad_every=grad_every,
             explore_every=explore_every,
+            min_try_epochs=MIN_TRY_EPOCHS.get(task),
         ),
     )
