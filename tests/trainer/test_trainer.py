@@ -230,6 +230,17 @@ def test_a_try_at_zero_success_lasts_min_try_epochs_before_it_is_judged():
     assert all(r["event"] in (None, "wait", "jump") for r in hist)
 
 
+def test_the_minimum_try_outlasts_the_gates_patience():
+    """A try at P = 0 lasts ``min_try_epochs`` even where that is longer than ``inner_patience`` windows
+    (the patience caps the wait for a policy still improving, not the minimum try)."""
+    hopeless = bandit_task(success=lambda ep: False)
+    kw = dict(total_steps=64 * 40, seed=0, eval_episodes=1, explore_every=2, wait_needs_success=True)
+    hist = train(hopeless, method="morse", min_try_epochs=12, inner_patience=2, **kw).history
+    jumps = [i for i, r in enumerate(hist) if r["event"] == "jump"]
+    assert len(jumps) >= 2 and jumps[0] >= 12 - 1  # not at the patience's 2 x 2 epochs
+    assert all(b - a >= 12 for a, b in itertools.pairwise(jumps))
+
+
 def test_min_try_epochs_must_not_be_negative():
     with pytest.raises(ValueError, match="min_try_epochs must be >= 0"):
         TrainConfig(task="cartpole-mo", min_try_epochs=-1)

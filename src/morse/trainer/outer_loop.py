@@ -265,17 +265,19 @@ class OuterLoop:
         ``inner_converge_tol`` (relative), or fewer than two windows passed since the last jump, the check is
         postponed, for at most ``inner_patience`` windows after a jump.
 
-        With ``wait_needs_success`` (the MuJoCo tasks' default) only weights that have shown some success
+        With ``wait_needs_success`` (the calibrated tasks' default) only weights that have shown some success
         are waited for: at ``P = 0`` the check goes ahead once the try has lasted ``min_try_epochs`` (0 by
-        default: at once). That suits tasks where a policy under good weights succeeds within one check
-        window or within ``min_try_epochs``, not those where success comes late and waiting at ``P = 0``
-        pays off (REINFORCE on CartPole).
+        default: at once; ``inner_patience`` does not cut it short). That suits tasks where a policy under
+        good weights succeeds within one check window or within ``min_try_epochs``, not those where success
+        comes late and waiting at ``P = 0`` pays off (REINFORCE on CartPole).
         """
         cfg = self.cfg
-        if not self._windows or self.since_jump > cfg.inner_patience * cfg.explore_every:
+        if not self._windows:
             return False
         if cfg.wait_needs_success and (self.perf() or 0.0) <= 0.0:
-            return self.since_jump < cfg.min_try_epochs
+            return self.since_jump < cfg.min_try_epochs  # the minimum try holds whatever the patience
+        if self.since_jump > cfg.inner_patience * cfg.explore_every:
+            return False
         if not self.win_prev or not self.win_cur:
             return True  # fewer than two windows since the jump: too early to call it converged
         c = self.weights.constant()
