@@ -124,6 +124,13 @@ def budget(steps_to_80: int, epoch_steps: int, explore_every: int, min_try_epoch
     return int(-(-need // BUDGET_UNIT) * BUDGET_UNIT)
 
 
+def try_epochs(steps_to_80: Sequence[int], epoch_steps: int) -> int:
+    """The explorer's minimum try: the upper-median seed's epochs to 80 % success (``steps_to_80`` per
+    seed, env steps), how long a known-good reward takes to show success on a typical seed."""
+    epochs = sorted(-(-int(s) // epoch_steps) for s in steps_to_80)
+    return epochs[len(epochs) // 2]
+
+
 def _success(stats: np.ndarray, th: Thresholds) -> float:
     ok = (stats[:, 0] > 0) & (stats[:, 1] > th.x_final) & (stats[:, 2] <= th.ctrl)
     if th.ctrl_mean is not None:
@@ -306,22 +313,20 @@ def _task_layout(env: str) -> tuple[int, int, int]:
 
 def _entry(env: str, curves: dict[int, list[tuple[int, np.ndarray]]]) -> dict[str, Any]:
     """:func:`calibration_entry` with the task's epoch length, the slowest seed's ``steps_to_80`` in epochs,
-    the explorer's minimum try ``try_epochs`` (the upper-median seed's epochs to 80 %: how long a known-good
-    reward takes to show success on a typical seed) and the budget they give (:func:`budget`); all None
+    the explorer's minimum try (:func:`try_epochs`) and the budget they give (:func:`budget`); all None
     where a seed never reached 80 %."""
     act_dim, epoch_steps, explore_every = _task_layout(env)
     row = calibration_entry(env, act_dim, curves)
     reached = row["steps_to_80"]
     if reached is None:
         return {**row, "epoch_steps": epoch_steps, "epochs_to_80": None, "try_epochs": None, "budget": None}
-    per_seed = sorted(-(-s["steps_to_80"] // epoch_steps) for s in row["per_seed"])
-    try_epochs = per_seed[len(per_seed) // 2]
+    tried = try_epochs([s["steps_to_80"] for s in row["per_seed"]], epoch_steps)
     return {
         **row,
         "epoch_steps": epoch_steps,
         "epochs_to_80": -(-reached // epoch_steps),
-        "try_epochs": try_epochs,
-        "budget": budget(reached, epoch_steps, explore_every, try_epochs),
+        "try_epochs": tried,
+        "budget": budget(reached, epoch_steps, explore_every, tried),
     }
 
 

@@ -36,6 +36,7 @@ from morse.benchmarks.calibration import (
     _train_keeping_policies,
     budget,
     oracle_config,
+    try_epochs,
     write_calibration,
 )
 from morse.utils.io import command_line
@@ -237,9 +238,9 @@ def calibration_entry(
 
 
 def _with_budget(env: str, row: dict[str, Any]) -> dict[str, Any]:
-    """``row`` with the task's env steps per epoch, the explorer's minimum try ``try_epochs`` (the
-    upper-median seed's epochs to 80 %) and the budget of its experiments by the MuJoCo tasks' rule
-    (:func:`morse.benchmarks.calibration.budget`); both None where a seed never reached 80 %."""
+    """``row`` with the task's env steps per epoch, the explorer's minimum try and the budget of its
+    experiments by the MuJoCo tasks' rule (:func:`morse.benchmarks.calibration.try_epochs`,
+    :func:`~morse.benchmarks.calibration.budget`); both None where a seed never reached 80 %."""
     from morse.trainer.config import TrainConfig
 
     task = _easy_task(env)
@@ -247,10 +248,9 @@ def _with_budget(env: str, row: dict[str, Any]) -> dict[str, Any]:
     epoch = cfg.steps_per_epoch
     if row["steps_to_80"] is None:
         return {**row, "epoch_steps": epoch, "try_epochs": None, "budget": None}
-    per_seed = sorted(-(-s["steps_to_80"] // epoch) for s in row["per_seed"])
-    try_epochs = per_seed[len(per_seed) // 2]
-    run_budget = budget(row["steps_to_80"], epoch, cfg.explore_every, try_epochs)
-    return {**row, "epoch_steps": epoch, "try_epochs": try_epochs, "budget": run_budget}
+    tried = try_epochs([s["steps_to_80"] for s in row["per_seed"]], epoch)
+    run_budget = budget(row["steps_to_80"], epoch, cfg.explore_every, tried)
+    return {**row, "epoch_steps": epoch, "try_epochs": tried, "budget": run_budget}
 
 
 def _curve_job(job: tuple[str, int, int, int, str, int]) -> list[tuple[int, np.ndarray]]:
