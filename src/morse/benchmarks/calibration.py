@@ -131,6 +131,16 @@ def try_epochs(steps_to_80: Sequence[int], epoch_steps: int) -> int:
     return epochs[len(epochs) // 2]
 
 
+def try_and_budget(row: dict[str, Any], epoch_steps: int, explore_every: int) -> dict[str, int | None]:
+    """``{"try_epochs", "budget"}`` of a calibration entry ``row`` (its ``steps_to_80``, the slowest
+    seed's, and each of its ``per_seed`` ``steps_to_80``): :func:`try_epochs` and the :func:`budget` that
+    holds four such tries; both None where a seed never reached 80 %."""
+    if row["steps_to_80"] is None:
+        return {"try_epochs": None, "budget": None}
+    tried = try_epochs([s["steps_to_80"] for s in row["per_seed"]], epoch_steps)
+    return {"try_epochs": tried, "budget": budget(row["steps_to_80"], epoch_steps, explore_every, tried)}
+
+
 def _success(stats: np.ndarray, th: Thresholds) -> float:
     ok = (stats[:, 0] > 0) & (stats[:, 1] > th.x_final) & (stats[:, 2] <= th.ctrl)
     if th.ctrl_mean is not None:
@@ -313,20 +323,16 @@ def _task_layout(env: str) -> tuple[int, int, int]:
 
 def _entry(env: str, curves: dict[int, list[tuple[int, np.ndarray]]]) -> dict[str, Any]:
     """:func:`calibration_entry` with the task's epoch length, the slowest seed's ``steps_to_80`` in epochs,
-    the explorer's minimum try (:func:`try_epochs`) and the budget they give (:func:`budget`); all None
-    where a seed never reached 80 %."""
+    the explorer's minimum try and the budget they give (:func:`try_and_budget`); all None where a seed
+    never reached 80 %."""
     act_dim, epoch_steps, explore_every = _task_layout(env)
     row = calibration_entry(env, act_dim, curves)
     reached = row["steps_to_80"]
-    if reached is None:
-        return {**row, "epoch_steps": epoch_steps, "epochs_to_80": None, "try_epochs": None, "budget": None}
-    tried = try_epochs([s["steps_to_80"] for s in row["per_seed"]], epoch_steps)
     return {
         **row,
         "epoch_steps": epoch_steps,
-        "epochs_to_80": -(-reached // epoch_steps),
-        "try_epochs": tried,
-        "budget": budget(reached, epoch_steps, explore_every, tried),
+        "epochs_to_80": None if reached is None else -(-reached // epoch_steps),
+        **try_and_budget(row, epoch_steps, explore_every),
     }
 
 

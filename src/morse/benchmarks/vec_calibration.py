@@ -34,9 +34,8 @@ import numpy as np
 
 from morse.benchmarks.calibration import (
     _train_keeping_policies,
-    budget,
     oracle_config,
-    try_epochs,
+    try_and_budget,
     write_calibration,
 )
 from morse.utils.io import command_line
@@ -239,18 +238,14 @@ def calibration_entry(
 
 def _with_budget(env: str, row: dict[str, Any]) -> dict[str, Any]:
     """``row`` with the task's env steps per epoch, the explorer's minimum try and the budget of its
-    experiments by the MuJoCo tasks' rule (:func:`morse.benchmarks.calibration.try_epochs`,
-    :func:`~morse.benchmarks.calibration.budget`); both None where a seed never reached 80 %."""
+    experiments by the MuJoCo tasks' rule (:func:`morse.benchmarks.calibration.try_and_budget`); both None
+    where a seed never reached 80 %."""
     from morse.trainer.config import TrainConfig
 
     task = _easy_task(env)
     cfg = TrainConfig(**{**TrainConfig.task_defaults(task.defaults), "task": env})
     epoch = cfg.steps_per_epoch
-    if row["steps_to_80"] is None:
-        return {**row, "epoch_steps": epoch, "try_epochs": None, "budget": None}
-    tried = try_epochs([s["steps_to_80"] for s in row["per_seed"]], epoch)
-    run_budget = budget(row["steps_to_80"], epoch, cfg.explore_every, tried)
-    return {**row, "epoch_steps": epoch, "try_epochs": tried, "budget": run_budget}
+    return {**row, "epoch_steps": epoch, **try_and_budget(row, epoch, cfg.explore_every)}
 
 
 def _curve_job(job: tuple[str, int, int, int, str, int]) -> list[tuple[int, np.ndarray]]:
