@@ -45,3 +45,31 @@ def test_tiny_cartpole_experiment(tmp_path, capsys, clean_commit):
 
     assert main(args) == 0
     assert json.loads((tmp_path / "out" / "results.json").read_text())["runs"] == data["runs"]
+
+
+def test_cartpole_experiment_set_overrides(tmp_path, capsys, clean_commit):
+    """``--set`` reaches every run's config, is recorded per row and in the report, and a finished run under
+    other settings is trained again; an unknown key is refused by name."""
+    base = ["experiment", "cartpole", "--seeds", "1", "--methods", "Gradient", "--steps", "2000"]
+    base += ["--workers", "1", "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    setting = ["--set", "hyper_estimator=unroll", "unroll_steps=1"]
+    assert main(base + setting) == 0
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    (row,) = data["runs"]
+    assert row["overrides"] == {"hyper_estimator": "unroll", "unroll_steps": 1}
+    assert data["overrides"] == row["overrides"]
+    config = json.loads((tmp_path / "runs" / "Gradient_s0" / "config.json").read_text())
+    assert config["hyper_estimator"] == "unroll" and config["unroll_steps"] == 1
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert '`hyper_estimator="unroll"`, `unroll_steps=1`' in table
+    capsys.readouterr()
+
+    assert main(base) == 0  # the default estimator: a different run, trained again into the same row
+    out = capsys.readouterr().out
+    assert "0 runs already finished, 1 to go" in out
+    (row,) = json.loads((tmp_path / "out" / "results.json").read_text())["runs"]
+    assert row["overrides"] == {}
+    assert "Settings on top of" not in (tmp_path / "out" / "table.md").read_text()
+
+    assert main(base + ["--set", "no_such_field=1"]) == 2
+    assert "no_such_field" in capsys.readouterr().err

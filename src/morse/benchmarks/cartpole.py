@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import warnings
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs-dir", default="runs/experiments/cartpole")
     p.add_argument("--workers", type=int, default=2, help="runs at a time on the local backend")
     p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="TrainConfig fields on top of the task's defaults for every run (recorded in each row as "
+        "'overrides'; a finished run with other overrides is run again), e.g. hyper_estimator=unroll",
+    )
+    p.add_argument(
         "--allow-mixed",
         action="store_true",
         help="accept rows of several code hashes / commits or of uncommitted (-dirty) code in one results "
@@ -54,12 +63,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_backend_arguments(p)
 
 
-def _config(method: str, seed: int, steps: int, init: dict[str, float] | None = None) -> TrainConfig:
-    """The task's own defaults (10 envs x 100 steps, grad_every 1, explore_every 25) at ``steps``."""
+def _config(
+    method: str,
+    seed: int,
+    steps: int,
+    init: dict[str, float] | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> TrainConfig:
+    """The task's own defaults (10 envs x 100 steps, grad_every 1, explore_every 25) at ``steps``, plus
+    ``overrides`` (TrainConfig fields)."""
     base = {
         **TrainConfig.task_defaults(cartpole_mo_task().defaults),
         "total_steps": steps,
         "checkpoint_every": 25,
+        **(overrides or {}),
     }
     return TrainConfig(task="cartpole-mo", method=method, seed=seed, init_weights=init, **base)
 
@@ -72,8 +89,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     results = out / "results.json"
     command = command_line(args)
+    over = TrainConfig.parse_overrides(args.set)
+    meta = {"overrides": over}
     specs = [
-        RunSpec(f"{label}/s{s}", label, _config(LABELS[label], s, args.steps))
+        RunSpec(f"{label}/s{s}", label, _config(LABELS[label], s, args.steps, None, over), meta)
         for label in LABELS
         if label in args.methods
         for s in range(args.seeds)
@@ -83,12 +102,12 @@ def run(args: argparse.Namespace) -> int:
         RunSpec(
             _grid_key(pt),
             "grid-point",
-            _config("constant", 0, args.steps, dict(zip(NAMES, pt, strict=True))),
-            {"grid_weights": dict(zip(NAMES, pt, strict=True))},
+            _config("constant", 0, args.steps, dict(zip(NAMES, pt, strict=True)), over),
+            {"grid_weights": dict(zip(NAMES, pt, strict=True)), **meta},
         )
         for pt in grid_points
     ]
-    extra = {"task": "cartpole-mo", "steps": args.steps, "seeds": args.seeds}
+    extra = {"task": "cartpole-mo", "steps": args.steps, "seeds": args.seeds, "overrides": over}
     backend = backend_from_args(args)
 
     def run(run_specs: list[RunSpec], extra: dict[str, Any]) -> dict[str, Any]:
@@ -121,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
             },
         }
         specs2 = [
-            RunSpec(f"{GRID_LABEL}/s{s}", GRID_LABEL, _config("constant", s, args.steps, best_w))
+            RunSpec(f"{GRID_LABEL}/s{s}", GRID_LABEL, _config("constant", s, args.steps, best_w, over), meta)
             for s in range(args.seeds)
         ]
         data = run(specs2, extra)
@@ -138,6 +157,19 @@ def _summary(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if vals:
             rows.append({"method": label, **summarize(vals)})
     return rows
+
+
+def _overrides_line(data: dict[str, Any]) -> list[str]:
+    """The ``--set`` fields every run trained with, as a line of the report (none: no line)."""
+    over = data.get("overrides") or {}
+    if not over:
+        return []
+    return [
+        "",
+        "Settings on top of the task's defaults (`--set`): "
+        + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in sorted(over.items()))
+        + ".",
+    ]
 
 
 def _seed_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -168,6 +200,7 @@ def write_report(data: dict[str, Any], out: Path, allow_mixed: bool = False) -> 
         f"Command: `{data['command']}` at commit `{data['commit']}`.",
         "",
         provenance.describe(rows_from),
+        *_overrides_line(data),
         "",
         "| Method | success rate (mean) | 95 % CI | std | n |",
         "|---|---|---|---|---|",
