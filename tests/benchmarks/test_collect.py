@@ -133,3 +133,28 @@ def test_collect_of_one_code_states_it(tmp_path):
     md = (out / "headline.md").read_text()
     assert "Provenance: commit(s) `abc1234def`; code hash(es) `aaaaaaaaaaaa`." in md
     assert "code hashes aaaaaaaaaaaa" in md
+
+
+def test_collect_takes_a_subset_of_methods_and_levels(tmp_path):
+    """``--methods`` / ``--levels`` keep only those rows (a comparison drawn from an experiment's file); a
+    filter that leaves an env without rows is refused by name."""
+    rows = [
+        _row("hopper", lv, m, s, 1.0)
+        for lv in ("easy", "hard")
+        for m in ("MORSE", "Gradient")
+        for s in (0, 1)
+    ]
+    rows += [_row("hopper", "hard", "MORSE (BO sampler)", s, 0.5) for s in (0, 1)]
+    a = _write(tmp_path / "a" / "results.json", rows)
+    out = tmp_path / "out"
+    args = ["experiment", "collect", "--take", a, "hopper", "--out", str(out)]
+    assert main([*args, "--methods", "MORSE", "MORSE (BO sampler)", "--levels", "hard"]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert sorted((r["level"], r["method"]) for r in data["runs"]) == [
+        ("hard", "MORSE"), ("hard", "MORSE"), ("hard", "MORSE (BO sampler)"), ("hard", "MORSE (BO sampler)")
+    ]  # fmt: skip
+    md = (out / "headline.md").read_text()
+    assert md.startswith("# hopper: one budget per env (hard; MORSE, MORSE (BO sampler))")
+    assert "| hopper | hard | MORSE (BO sampler) | +0.500 |" in (out / "table.md").read_text()
+    with pytest.raises(ValueError, match="no finished rows of env 'hopper' with methods \\['Oracle'\\]"):
+        collect([(a, "hopper")], methods=["Oracle"])

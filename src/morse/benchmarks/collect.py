@@ -6,6 +6,7 @@ refuses an env whose rows were run at more than one budget, an env taken twice a
 seed) that appears twice, and writes ``results.json`` (the schema of ``morse experiment mujoco``, with
 ``sources`` and ``budgets`` added), the full report of :func:`morse.benchmarks.mujoco.write_report`, and
 ``headline.md``: one line per env and level, one column per method (mean, bootstrap 95 % CI, n).
+``--methods`` / ``--levels`` take a subset of the rows (e.g. the jump samplers of an experiment file).
 
 A headline table is made by one code: the taken rows must pass :func:`morse.utils.provenance.check_rows`
 (no ``-dirty`` commit; one known code hash; one commit among rows written before code hashes were
@@ -38,6 +39,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", required=True, help="folder for results.json, table.md, headline.md, figures")
     p.add_argument(
+        "--methods",
+        nargs="+",
+        choices=list(LABELS),
+        help="take only these methods' rows (default: all), e.g. the jump samplers of a comparison",
+    )
+    p.add_argument(
+        "--levels", nargs="+", choices=["easy", "hard"], help="take only these levels' rows (default: both)"
+    )
+    p.add_argument(
         "--allow-mixed",
         action="store_true",
         help="accept rows of several code hashes / commits or of uncommitted (-dirty) code "
@@ -46,7 +56,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def collect(
-    takes: list[tuple[str, str]], allow_mixed: bool = False
+    takes: list[tuple[str, str]],
+    allow_mixed: bool = False,
+    methods: list[str] | None = None,
+    levels: list[str] | None = None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The finished rows of each ``(file, env)`` and one source record per take (``file``, ``env``,
     ``env_steps``, ``commits``, ``code_hashes``, the file's ``versions``).
@@ -54,6 +67,8 @@ def collect(
     Args:
         takes: ``(results file, env)`` pairs.
         allow_mixed: Accept rows of mixed or unrecorded provenance (see the module docstring).
+        methods: Take only these methods' rows (None: all).
+        levels: Take only these levels' rows (None: all).
 
     Raises:
         FileNotFoundError: A file that does not exist.
@@ -71,9 +86,19 @@ def collect(
         if any(s["env"] == env for s in sources):
             raise ValueError(f"--take: env {env!r} taken twice (one budget per env)")
         data = load_results(path)
-        rows = [r for r in data["runs"] if r.get("env") == env and "error" not in r]
+        rows = [
+            r
+            for r in data["runs"]
+            if r.get("env") == env
+            and "error" not in r
+            and (methods is None or r.get("method") in methods)
+            and (levels is None or r.get("level") in levels)
+        ]
         if not rows:
-            raise ValueError(f"--take {file} {env}: no finished rows of env {env!r} in {file}")
+            which = "".join(
+                f" with {name} {vals}" for name, vals in (("methods", methods), ("levels", levels)) if vals
+            )
+            raise ValueError(f"--take {file} {env}: no finished rows of env {env!r}{which} in {file}")
         budgets = sorted({int(r["env_steps"]) for r in rows})
         if len(budgets) > 1:
             raise ValueError(f"--take {file} {env}: rows at {len(budgets)} budgets {budgets}; need one")
@@ -200,7 +225,7 @@ def targets_table(
 
 
 def run(args: argparse.Namespace) -> int:
-    runs, sources = collect([tuple(t) for t in args.take], args.allow_mixed)
+    runs, sources = collect([tuple(t) for t in args.take], args.allow_mixed, args.methods, args.levels)
     rows_from = provenance.check_rows(_tagged(runs, sources), "morse experiment collect", allow_mixed=True)
     versions = [s["versions"] for s in sources]
     out, command = Path(args.out), command_line(args)
@@ -217,7 +242,10 @@ def run(args: argparse.Namespace) -> int:
     }
     atomic_write_json(out / "results.json", data, indent=None)
     write_report(data, out, command, allow_mixed=True, source="morse experiment collect")  # checked above
-    lines = ["# MuJoCo headline: one budget per env", "", provenance.describe(rows_from)]
+    title = f"# {', '.join(s['env'] for s in sources)}: one budget per env"
+    if args.methods or args.levels:
+        title += " (" + "; ".join(", ".join(v) for v in (args.levels, args.methods) if v) + ")"
+    lines = [title, "", provenance.describe(rows_from)]
     lines += headline_table(data["summary"], sources)
     lines += [*targets_table(data["summary"], paired_stats(runs), sources), ""]
     lines += [
