@@ -71,5 +71,5 @@ def test_cartpole_experiment_set_overrides(tmp_path, capsys, clean_commit):
     assert row["overrides"] == {}
     assert "Settings on top of" not in (tmp_path / "out" / "table.md").read_text()
 
-    assert main(base + ["--set", "no_such_field=1"]) == 2
+    assert main([*base, "--set", "no_such_field=1"]) == 2
     assert "no_such_field" in capsys.readouterr().err

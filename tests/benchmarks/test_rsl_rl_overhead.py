@@ -68,3 +68,22 @@ def test_the_command_writes_overheads_per_round(tmp_path):
         walls["morse_ppo_constant"]["rounds"][0] / walls["rsl_rl_ppo"]["rounds"][0] - 1
     )
     assert body["env_steps_per_round"] == 4 * body["iterations_per_round"] * 24 and body["versions"]["torch"]
+    assert body["device"] == "cpu"
+
+
+@pytest.mark.skipif(
+    __import__("torch").cuda.is_available(), reason="checks the message where there is no GPU"
+)
+def test_a_missing_cuda_device_is_named(tmp_path, capsys):
+    argv = [
+        "bench",
+        "rsl-rl-overhead",
+        "--n-envs",
+        "4",
+        "--device",
+        "cuda",
+        "--out",
+        str(tmp_path / "o.json"),
+    ]
+    assert main(argv) == 2
+    assert "device='cuda': this torch build or machine has no CUDA device" in capsys.readouterr().err

@@ -25,3 +25,22 @@ def test_a_gymnasium_task_is_refused_by_name():
 
     with pytest.raises(TaskError, match="'cartpole-mo' has no make_vec_env"):
         measure("cartpole-mo", 4, 2, 1, "cpu")
+
+
+@pytest.mark.skipif(
+    __import__("torch").cuda.is_available(), reason="checks the message where there is no GPU"
+)
+def test_a_missing_cuda_device_is_named(tmp_path, capsys):
+    argv = [
+        "bench",
+        "vec-throughput",
+        "--num-envs",
+        "4",
+        "--device",
+        "cuda",
+        "--out",
+        str(tmp_path / "t.json"),
+    ]
+    assert main(argv) == 2
+    assert "device='cuda': this torch build or machine has no CUDA device" in capsys.readouterr().err
+    assert not (tmp_path / "t.json").exists()

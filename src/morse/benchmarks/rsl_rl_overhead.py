@@ -42,20 +42,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rounds", type=int, default=6, help="timed rounds (after one warm-up round)")
     p.add_argument("--with-outer", action="store_true", help="also time MorsePPO with MORSE's outer loop")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", help="torch device of the envs and learners (cpu, cuda)")
     p.add_argument("--out", default="results/rsl_rl_overhead.json")
 
 
-def _config(task: Any, spec: str, level: str, method: str, n_envs: int | None, seed: int) -> Any:
+def _config(
+    task: Any, spec: str, level: str, method: str, n_envs: int | None, seed: int, device: str = "cpu"
+) -> Any:
     from morse.trainer.config import TrainConfig
 
     kw = TrainConfig.task_defaults(task.defaults)
     if n_envs is not None:
         kw["n_envs"] = n_envs
+    kw["device"] = device
     return TrainConfig(task=spec, task_kwargs={"level": level}, method=method, seed=seed, **kw)
 
 
-def build_runner(task: Any, spec: str, level: str, variant: str, n_envs: int | None, seed: int) -> Any:
-    """An ``OnPolicyRunner`` of one :data:`VARIANTS` entry on a fresh copy of ``task``'s VecEnv.
+def build_runner(
+    task: Any, spec: str, level: str, variant: str, n_envs: int | None, seed: int, device: str = "cpu"
+) -> Any:
+    """An ``OnPolicyRunner`` of one :data:`VARIANTS` entry on a fresh copy of ``task``'s VecEnv, on
+    ``device``.
 
     Raises:
         ValueError: Unknown variant (names the valid ones).
@@ -69,7 +76,7 @@ def build_runner(task: Any, spec: str, level: str, variant: str, n_envs: int | N
     if variant not in VARIANTS:
         raise ValueError(f"rsl-rl-overhead: unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
     method = "morse" if variant == "morse_ppo_morse" else "constant"
-    cfg = _config(task, spec, level, method, n_envs, seed)
+    cfg = _config(task, spec, level, method, n_envs, seed, device)
     train_cfg = runner_config(cfg, task)
     if variant == "rsl_rl_ppo":
         train_cfg = copy.deepcopy(train_cfg)
@@ -82,6 +89,15 @@ def build_runner(task: Any, spec: str, level: str, variant: str, n_envs: int | N
     env = TaskVecEnv(task, cfg.n_envs, seed, cfg.device)
     with contextlib.redirect_stdout(io.StringIO()):
         return OnPolicyRunner(env, train_cfg, None, device=cfg.device)
+
+
+def _device_name(device: str) -> str:
+    """``device`` and, for a CUDA device, the GPU's name (what the timings were measured on)."""
+    import torch
+
+    if device.startswith("cuda") and torch.cuda.is_available():
+        return f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
+    return device
 
 
 def timed_rounds(runners: dict[str, Any], iterations: int, rounds: int) -> dict[str, list[float]]:
@@ -105,12 +121,16 @@ def run(args: argparse.Namespace) -> int:
     require("rsl_rl", "rsl-rl", "morse bench rsl-rl-overhead")
     import torch
 
+    from morse.inner.env_factory import resolve_device
     from morse.tasks.registry import make_task
 
+    resolve_device(args.device)  # a missing CUDA device is named before any runner is built
     torch.set_num_threads(1)
     task = make_task(args.task, level=args.level)
     variants = VARIANTS if args.with_outer else VARIANTS[:2]
-    runners = {v: build_runner(task, args.task, args.level, v, args.n_envs, args.seed) for v in variants}
+    runners = {
+        v: build_runner(task, args.task, args.level, v, args.n_envs, args.seed, args.device) for v in variants
+    }
     env = runners["rsl_rl_ppo"].env
     walls = timed_rounds(runners, args.iterations, args.rounds)
     base = np.asarray(walls["rsl_rl_ppo"])
@@ -127,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
         "rounds": args.rounds,
         "torch_threads": 1,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "device": _device_name(args.device),
         "load_average_1min_at_end": os.getloadavg()[0],
         "wall_s": {v: {**summarize(w), "rounds": w} for v, w in walls.items()},
         "overhead_vs_rsl_rl_ppo": {v: {**summarize(o), "rounds": o} for v, o in overheads.items()},

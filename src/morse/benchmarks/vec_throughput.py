@@ -69,9 +69,12 @@ def measure(task_spec: str, num_envs: int, steps: int, repeats: int, device: str
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from morse.inner.env_factory import resolve_device
+
     torch.set_num_threads(1)
     if min(args.num_envs) < 1 or args.steps < 1 or args.repeats < 1:
         raise ValueError("--num-envs, --steps and --repeats must be >= 1")
+    resolve_device(args.device)  # a missing CUDA device is named before any env is built
     rows = [measure(args.task, n, args.steps, args.repeats, args.device) for n in args.num_envs]
     out = Path(args.out)
     atomic_write_json(
