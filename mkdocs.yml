@@ -89,6 +89,7 @@ nav:
           - results/tuning/halfcheetah_window: results/files/tuning-halfcheetah-window.md
           - results/tuning/halfcheetah_min_try: results/files/tuning-halfcheetah-min-try.md
           - results/tuning/quadcopter_min_try: results/files/tuning-quadcopter-min-try.md
+          - results/estimators/cartpole_success: results/files/estimators-cartpole-success.md
           - results/headline_1484826/hopper: results/files/headline-hopper-1484826.md
           - results/dr: results/files/dr.md
           - results/headline_8f6ad65/hopper: results/files/headline-hopper-8f6ad65.md
