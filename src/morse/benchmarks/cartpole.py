@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from morse.benchmarks.backends import add_backend_arguments, backend_from_args
-from morse.benchmarks.experiment import RunSpec, load_results, run_experiment
+from morse.benchmarks.experiment import RunSpec, add_set_argument, load_results, run_experiment
 from morse.benchmarks.paired import paired_stats, paired_table
 from morse.envs.cartpole_mo import cartpole_mo_task
 from morse.trainer.config import TrainConfig
@@ -46,14 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/cartpole")
     p.add_argument("--runs-dir", default="runs/experiments/cartpole")
     p.add_argument("--workers", type=int, default=2, help="runs at a time on the local backend")
-    p.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="KEY=VALUE",
-        help="TrainConfig fields on top of the task's defaults for every run (recorded in each row as "
-        "'overrides'; a finished run with other overrides is run again), e.g. hyper_estimator=unroll",
-    )
+    add_set_argument(p, "hyper_estimator=unroll")
     p.add_argument(
         "--allow-mixed",
         action="store_true",

@@ -21,6 +21,7 @@ code hash made is set aside (like one of another config) and the run starts afre
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import fcntl
 import time
@@ -329,6 +330,19 @@ def run_experiment(
         if src is not None:
             out = write({**src, **meta, "key": key, "same_run_as": source})
     return out
+
+
+def add_set_argument(p: argparse.ArgumentParser, example: str) -> None:
+    """``--set KEY=VALUE ...``: TrainConfig fields for every run of an experiment (parsed by
+    :meth:`~morse.trainer.config.TrainConfig.parse_overrides`, recorded per row as ``overrides``)."""
+    p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="TrainConfig fields on top of the task's defaults for every run (recorded in each row as "
+        f"'overrides'; a finished run with other overrides is run again), e.g. {example}",
+    )
 
 
 def summarize_by(keys: list[str]) -> Callable[[list[dict[str, Any]]], list[dict[str, Any]]]:

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from morse.benchmarks.backends import Backend, add_backend_arguments, backend_from_args
-from morse.benchmarks.experiment import RunSpec, load_results, run_experiment, summarize_by
+from morse.benchmarks.experiment import RunSpec, add_set_argument, load_results, run_experiment, summarize_by
 from morse.benchmarks.landing import landing_stats, landing_table
 from morse.benchmarks.paired import paired_stats, paired_table
 from morse.benchmarks.speed import speed_stats, speed_table
@@ -72,14 +72,7 @@ def add_arguments(
     p.add_argument("--out", default=out)
     p.add_argument("--runs-dir", default=f"runs/experiments/{Path(out).name}")
     p.add_argument("--workers", type=int, default=2, help="runs at a time on the local backend")
-    p.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="KEY=VALUE",
-        help="TrainConfig fields on top of the task's defaults for every run (recorded in each row as "
-        "'overrides'; a finished run with other overrides is run again), e.g. explore_every=10",
-    )
+    add_set_argument(p, "explore_every=10")
     p.add_argument(
         "--calibrate",
         action="store_true",
