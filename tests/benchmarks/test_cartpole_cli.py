@@ -73,3 +73,20 @@ def test_cartpole_experiment_set_overrides(tmp_path, capsys, clean_commit):
 
     assert main([*base, "--set", "no_such_field=1"]) == 2
     assert "no_such_field" in capsys.readouterr().err
+
+
+def test_the_report_reads_the_settings_from_the_rows():
+    """Runs kept from an earlier invocation under other ``--set`` fields are named by method, not hidden
+    behind the last command's settings."""
+    from morse.benchmarks.cartpole import _overrides_line
+
+    plain = {"method": "MORSE", "overrides": {}}
+    unroll = {"method": "Gradient", "overrides": {"hyper_estimator": "unroll", "unroll_steps": 1}}
+    assert _overrides_line([plain, {"method": "Constant"}, {"method": "x", "error": "boom"}]) == []
+    assert _overrides_line([unroll]) == [
+        "", 'Settings on top of the task\'s defaults (`--set`): `hyper_estimator="unroll"`, `unroll_steps=1`.'
+    ]  # fmt: skip
+    assert _overrides_line([unroll, plain])[1] == (
+        "Settings on top of the task's defaults (`--set`), by run: "
+        'Gradient: `hyper_estimator="unroll"`, `unroll_steps=1`; MORSE: none.'
+    )

@@ -152,17 +152,21 @@ def _summary(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def _overrides_line(data: dict[str, Any]) -> list[str]:
-    """The ``--set`` fields every run trained with, as a line of the report (none: no line)."""
-    over = data.get("overrides") or {}
-    if not over:
+def _overrides_line(runs: list[dict[str, Any]]) -> list[str]:
+    """The ``--set`` fields the finished runs trained with, read from their rows, as a line of the report
+    (by method where the runs differ; no line when no run has any)."""
+    by: dict[str, set[str]] = {}
+    for r in runs:
+        if "error" not in r:
+            over = r.get("overrides") or {}
+            text = ", ".join(f"`{k}={json.dumps(v)}`" for k, v in sorted(over.items())) or "none"
+            by.setdefault(text, set()).add(r["method"])
+    if set(by) <= {"none"}:
         return []
-    return [
-        "",
-        "Settings on top of the task's defaults (`--set`): "
-        + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in sorted(over.items()))
-        + ".",
-    ]
+    if len(by) == 1:
+        return ["", f"Settings on top of the task's defaults (`--set`): {next(iter(by))}."]
+    parts = "; ".join(f"{', '.join(sorted(m))}: {t}" for t, m in sorted(by.items()))
+    return ["", f"Settings on top of the task's defaults (`--set`), by run: {parts}."]
 
 
 def _seed_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -193,7 +197,7 @@ def write_report(data: dict[str, Any], out: Path, allow_mixed: bool = False) -> 
         f"Command: `{data['command']}` at commit `{data['commit']}`.",
         "",
         provenance.describe(rows_from),
-        *_overrides_line(data),
+        *_overrides_line(data["runs"]),
         "",
         "| Method | success rate (mean) | 95 % CI | std | n |",
         "|---|---|---|---|---|",
