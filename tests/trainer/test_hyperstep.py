@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from tests.bandit import bandit_task
@@ -50,6 +51,39 @@ def test_a_full_signal_step_moves_each_weight_by_lr_coef_rms_and_recomputes_betw
     assert 0 < float((moved**2).sum() ** 0.5) <= bound
 
 
+def test_the_adam_step_moves_every_weight_by_lr_coef_times_the_gate_on_its_first_update():
+    """``weight_step="adam"``: Adam's first step is ``lr * sign(g)`` per coordinate, scaled by the gate; the
+    ``rms`` step of the same hypergradient moves the weights by ``lr * gate`` RMS, unequally."""
+    moved = {}
+    for kind in ("rms", "adam"):
+        tr, batch = _trainer_and_batch(
+            success=True, weight_step=kind, min_weight_updates=1, max_weight_updates=1
+        )
+        before = tr.weights.constant()
+        step = hyper_step(tr.learner, tr.weights, tr.weight_opt, tr.cfg, batch)
+        assert step.updates == 1 and step.gate > 0
+        moved[kind] = np.abs(tr.weights.constant() - before)
+        inside = (tr.weights.constant() > 0.0) & (tr.weights.constant() < 1.0)  # not clipped by the box
+        assert inside.sum() >= 2
+        want = tr.cfg.lr_coef * step.gate
+        if kind == "adam":
+            np.testing.assert_allclose(moved[kind][inside], want, rtol=1e-4)
+        else:
+            assert float(np.sqrt((moved[kind] ** 2).mean())) == pytest.approx(want, rel=1e-4)
+    assert np.ptp(moved["rms"]) > 10 * np.ptp(moved["adam"])  # rms keeps the hypergradient's direction
+
+
+def test_the_adam_step_restarts_its_moments_at_a_jump():
+    tr, batch = _trainer_and_batch(success=True, weight_step="adam")
+    assert isinstance(tr.weight_opt, torch.optim.Adam)
+    hyper_step(tr.learner, tr.weights, tr.weight_opt, tr.cfg, batch)
+    assert tr.weight_opt.state  # moments after the step
+    tr.outer.jump(tr, np.full(tr.weights.k, 0.5), reset_policy=False)
+    assert isinstance(tr.weight_opt, torch.optim.Adam) and not tr.weight_opt.state
+    with pytest.raises(ValueError, match=r"unknown weight_step 'sgd'; valid: rms, adam"):
+        TrainConfig(weight_step="sgd")
+
+
 def test_the_unroll_estimator_takes_steps_of_the_same_size_in_its_own_direction():
     """``hyper_estimator="unroll"``: the same gate, step size and box, with dJ/dW through unrolled steps."""
     steps = {}
@@ -90,3 +124,17 @@ def test_a_run_with_the_unroll_estimator_takes_weight_steps_and_resumes_exactly(
         TrainConfig(**kw, learner={"lr": 0.01}), tmp_path / "implicit", task=task, progress=False
     )
     assert implicit.weights != full.weights  # the option reaches the trainer's weight step
+
+
+def test_a_run_with_the_adam_weight_step_resumes_exactly_and_differs_from_rms(tmp_path):
+    task = bandit_task()
+    kw = dict(task="bandit", method="gradient", total_steps=64 * 30, seed=5, n_envs=8, n_steps=8)
+    cfg = TrainConfig(**kw, checkpoint_every=3, weight_step="adam", learner={"lr": 0.01})
+    full = run_training(cfg, tmp_path / "full", task=task, progress=False)
+    run_training(cfg, tmp_path / "cut", task=task, progress=False, stop_after_epochs=13)
+    resumed = run_training(cfg, tmp_path / "cut", task=task, resume=True, progress=False)
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("epoch_s", "outer_s")} for r in rows]  # noqa: E731
+    assert strip(resumed.history) == strip(full.history)
+    assert resumed.weights == full.weights and full.history[-1]["weight_updates"] > 0
+    rms = run_training(TrainConfig(**kw, learner={"lr": 0.01}), tmp_path / "rms", task=task, progress=False)
+    assert rms.weights != full.weights  # the option reaches the trainer's weight step

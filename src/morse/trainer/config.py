@@ -24,6 +24,8 @@ ALGOS = ("reinforce", "ppo")
 #: Estimators of the weight step's ``dJ/dW``: the implicit function (ours, Sec. 3.2) or the meta-gradient
 #: through unrolled inner steps (:mod:`morse.outer.metagrad`).
 HYPER_ESTIMATORS = ("implicit", "unroll")
+#: How a weight update turns the hypergradient into a step of the weights (``TrainConfig.weight_step``).
+WEIGHT_STEPS = ("rms", "adam")
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,11 @@ class TrainConfig:
         lr_coef: Step of the constant weights c per weight update (App. A.2: 0.0025), as the RMS change per
             component of a step taken at full signal.
         lr_net: Learning rate of delta_psi relative to ``lr_coef``'s normalisation (App. A.2: 0.0005).
+        weight_step: How an update turns the hypergradient into a step (:data:`WEIGHT_STEPS`): ``rms``
+            normalises the whole step of ``c`` to ``lr_coef`` RMS per component (the direction is the
+            hypergradient's); ``adam`` is Adam with ``lr_coef`` / ``lr_net`` (the paper's optimiser,
+            App. A.2), each coordinate normalised by its own moments, which restart at every jump. Both
+            scale the step by the signal gate.
         min_weight_updates: Least weight updates per outer step while the signal lasts (App. A.2: 3).
         max_weight_updates: Most weight updates per outer step (App. A.2: 10); each recomputes the
             hypergradient at the updated weights.
@@ -183,6 +190,7 @@ class TrainConfig:
     unroll_lr: float = 3e-4
     lr_coef: float = 0.0025
     lr_net: float = 0.0005
+    weight_step: str = "rms"
     min_weight_updates: int = 3
     max_weight_updates: int = 10
     hyper_signal_z: float = 3.0
@@ -248,6 +256,8 @@ class TrainConfig:
             raise ValueError(
                 f"unknown hyper_estimator {self.hyper_estimator!r}; valid: {', '.join(HYPER_ESTIMATORS)}"
             )
+        if self.weight_step not in WEIGHT_STEPS:
+            raise ValueError(f"unknown weight_step {self.weight_step!r}; valid: {', '.join(WEIGHT_STEPS)}")
         if not float(self.unroll_lr) > 0:
             raise ValueError(f"unroll_lr must be > 0, got {self.unroll_lr}")
         if self.hyper_signal_z != 0 and self.hyper_signal_z <= 1:

@@ -61,14 +61,29 @@ def signal_gate(dj_dw: torch.Tensor, z_full: float) -> float:
     return float(np.clip((z - 1.0) / (z_full - 1.0), 0.0, 1.0))
 
 
+def _step_scaled(opt: torch.optim.Optimizer, lr_scale: float) -> None:
+    """``opt.step()`` with every group's learning rate times ``lr_scale`` for this step only (Adam's
+    moments see the raw gradient; the signal gate scales the step it takes)."""
+    lrs = [group["lr"] for group in opt.param_groups]
+    for group in opt.param_groups:
+        group["lr"] = group["lr"] * lr_scale
+    try:
+        opt.step()
+    finally:
+        for group, lr in zip(opt.param_groups, lrs, strict=True):
+            group["lr"] = lr
+
+
 def hyper_step(
     learner: Any, weights: RewardWeights, weight_opt: torch.optim.Optimizer, cfg: Any, batch: Any
 ) -> HyperStep:
     """Solve ``v = C^{-1} g_J`` on ``batch``, then up to ``cfg.max_weight_updates`` weight updates.
 
-    A step moves ``c`` by ``cfg.lr_coef`` per component (RMS) in the hypergradient's direction, scaled by
-    the signal gate (:func:`signal_gate`); ``delta_psi`` moves by ``cfg.lr_net`` times its gradient in the
-    same units (``weight_opt`` is plain SGD with those learning rates). No step is taken when no episode
+    With ``cfg.weight_step = "rms"`` a step moves ``c`` by ``cfg.lr_coef`` per component (RMS) in the
+    hypergradient's direction, scaled by the signal gate (:func:`signal_gate`); ``delta_psi`` moves by
+    ``cfg.lr_net`` times its gradient in the same units (``weight_opt`` is plain SGD with those learning
+    rates). With ``"adam"``, ``weight_opt`` is Adam on the raw hypergradient, its learning rates scaled
+    by the gate for the step. No step is taken when no episode
     of the batch succeeded (``R_task`` is 0 everywhere: no task signal) or the gate is shut; the updates
     stop after ``min_weight_updates`` while the gate is partly open, after ``max_weight_updates`` at full
     signal. With ``cfg.hyper_estimator = "unroll"`` there is no solve: each update unrolls
@@ -141,11 +156,12 @@ def hyper_step(
             out.norm, out.gate = g_norm, gate
         if gate <= 0.0 or not g_norm > 0:
             break
-        scale = gate * math.sqrt(weights.k) / g_norm
+        adam = cfg.weight_step == "adam"
+        scale = 1.0 if adam else gate * math.sqrt(weights.k) / g_norm
         weight_opt.zero_grad(set_to_none=True)
         for p, g in zip(phi, grads, strict=True):
             p.grad = -g * scale  # the optimiser minimises; we ascend J
-        weight_opt.step()
+        _step_scaled(weight_opt, gate if adam else 1.0)
         weights.project()
         out.updates += 1
         if it + 1 >= cfg.min_weight_updates and gate < 1.0:

@@ -45,6 +45,7 @@ class MorseConfig:
         neumann_lr: As ``TrainConfig.neumann_lr``.
         lr_coef: As ``TrainConfig.lr_coef``.
         lr_net: As ``TrainConfig.lr_net``.
+        weight_step: As ``TrainConfig.weight_step``.
         min_weight_updates: As ``TrainConfig.min_weight_updates``.
         max_weight_updates: As ``TrainConfig.max_weight_updates``.
         hyper_signal_z: As ``TrainConfig.hyper_signal_z``.
@@ -75,6 +76,7 @@ class MorseConfig:
     neumann_lr: float = _D.neumann_lr
     lr_coef: float = _D.lr_coef
     lr_net: float = _D.lr_net
+    weight_step: str = _D.weight_step
     min_weight_updates: int = _D.min_weight_updates
     max_weight_updates: int = _D.max_weight_updates
     hyper_signal_z: float = _D.hyper_signal_z
