@@ -92,9 +92,33 @@ def test_resume_is_bit_for_bit(tmp_path, method):
     assert {"final_weights", "best_weights", "success_rate", "env_steps", "wall_s"} <= set(summary)
 
 
+def test_log_space_jump_targets_reach_the_trainer_and_resume_exactly(tmp_path):
+    """``explore_space="log"``: the jumps land on log-spread weights (smaller than the box's uniform
+    draws), and a run resumes bit for bit."""
+    task = bandit_task()
+    kw = dict(
+        task="bandit", method="morse-paper", total_steps=3_200, seed=5, n_envs=8, n_steps=8, explore_every=2
+    )
+    cfg = TrainConfig(**kw, checkpoint_every=3, explore_space="log")
+    full = run_training(cfg, tmp_path / "full", task=task, progress=False)
+    run_training(cfg, tmp_path / "cut", task=task, progress=False, stop_after_epochs=20)
+    resumed = run_training(cfg, tmp_path / "cut", task=task, resume=True, progress=False)
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("epoch_s", "outer_s")} for r in rows]  # noqa: E731
+    assert strip(resumed.history) == strip(full.history)
+    linear = run_training(TrainConfig(**kw), tmp_path / "linear", task=task, progress=False)
+    targets = {
+        name: np.array([list(r["weights"].values()) for r in res.history if r["event"] == "jump"])
+        for name, res in (("log", full), ("linear", linear))
+    }
+    assert len(targets["log"]) >= 3 and len(targets["linear"]) >= 3
+    assert np.median(targets["log"]) < 0.5 * np.median(targets["linear"])
+
+
 def test_invalid_settings_are_refused(bandit):
     with pytest.raises(ValueError, match=r"unknown method 'nope'; valid choices: constant, gradient"):
         train(bandit, method="nope", total_steps=100)
+    with pytest.raises(ValueError, match=r"unknown explore_space 'polar'; valid: linear, log"):
+        train(bandit, explore_space="polar", total_steps=100)
     with pytest.raises(ValueError, match=r"unknown algo 'dqn'"):
         train(bandit, algo="dqn", total_steps=100)
     with pytest.raises(ValueError, match=r"init_weights: \['a'\] outside the task's bounds"):

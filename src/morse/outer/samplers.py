@@ -276,12 +276,94 @@ class BOSampler(Sampler):
         return cand[[int(np.argmax(ei))]]
 
 
-def make_sampler(name: str, lo: np.ndarray, hi: np.ndarray, seed: int = 0, **kwargs: Any) -> Sampler:
-    """Build a sampler by name; ``kwargs`` go to its constructor.
+class LogScaledSampler(Sampler):
+    """Any sampler run on log-scaled weight magnitudes: targets spread over decades, not over the box.
+
+    Reward weights that work often differ by orders of magnitude (a distance weight next to velocity
+    penalties 100x smaller); uniform points in the box almost never have such ratios. Each weight ``w`` is
+    mapped to ``u = sign(w) * max(0, 1 + log10(|w| / M) / decades)`` (``M``: ``hi``, or ``|lo|`` for
+    ``w < 0``), a box ``[0, 1]``, ``[-1, 0]`` or ``[-1, 1]`` per coordinate; ``inner`` proposes (and its
+    novelty is measured) there, and its points map back as ``w = sign(u) * M * 10^(-decades (1 - |u|))``,
+    clipped into ``[lo, hi]``: uniform ``u`` is a uniform sign and a log-uniform magnitude in
+    ``[M 10^-decades, M]``.
+
+    Args:
+        inner: The sampler, built on :meth:`scaled_box` of ``(lo, hi)``.
+        lo: Lower bounds ``[d]`` of the weights.
+        hi: Upper bounds ``[d]``.
+        decades: Orders of magnitude the magnitudes span.
+    """
+
+    def __init__(self, inner: Sampler, lo: np.ndarray, hi: np.ndarray, decades: float = 3.0) -> None:
+        super().__init__(lo, hi)
+        if not float(decades) > 0:
+            raise ValueError(f"decades must be > 0, got {decades}")
+        self.inner, self.decades = inner, float(decades)
+        self.needs_evaluation = inner.needs_evaluation
+        self.pos = np.maximum(self.hi, 0.0)  # M for w >= 0
+        self.neg = np.maximum(-self.lo, 0.0)  # M for w < 0
+
+    @staticmethod
+    def scaled_box(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The box of ``u`` for weights in ``[lo, hi]``: ``-1`` where ``lo < 0`` else 0, ``1`` where
+        ``hi > 0`` else 0."""
+        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        return np.where(lo < 0, -1.0, 0.0), np.where(hi > 0, 1.0, 0.0)
+
+    def to_unit(self, w: np.ndarray) -> np.ndarray:
+        """``u`` of weights ``w [..., d]``."""
+        w = np.asarray(w, dtype=np.float64)
+        m = np.where(w >= 0, self.pos, self.neg)
+        mag = np.divide(np.abs(w), m, out=np.zeros_like(w), where=m > 0)
+        with np.errstate(divide="ignore"):
+            u = np.maximum(0.0, 1.0 + np.log10(mag) / self.decades)
+        return np.sign(w) * u
+
+    def from_unit(self, u: np.ndarray) -> np.ndarray:
+        """Weights of ``u [..., d]``, clipped into the box."""
+        u = np.asarray(u, dtype=np.float64)
+        m = np.where(u >= 0, self.pos, self.neg)
+        w = np.sign(u) * m * 10.0 ** (-self.decades * (1.0 - np.abs(u)))
+        return np.clip(w, self.lo, self.hi)
+
+    def propose(self, history_x: np.ndarray, history_f: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return self.from_unit(self.inner.propose(self.to_unit(history_x), history_f, rng))
+
+    def tell(self, xs: np.ndarray, fs: np.ndarray) -> None:
+        self.inner.tell(self.to_unit(xs), fs)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.inner.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.inner.load_state_dict(state)
+
+
+#: Where a sampler proposes: the box itself, or log-scaled magnitudes (:class:`LogScaledSampler`).
+SPACES = ("linear", "log")
+
+
+def make_sampler(
+    name: str,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    seed: int = 0,
+    space: str = "linear",
+    decades: float = 3.0,
+    **kwargs: Any,
+) -> Sampler:
+    """Build a sampler by name; ``kwargs`` go to its constructor. ``space="log"`` wraps it in a
+    :class:`LogScaledSampler` spanning ``decades``.
 
     Raises:
-        ValueError: If ``name`` is not one of :data:`SAMPLERS`.
+        ValueError: If ``name`` is not one of :data:`SAMPLERS` or ``space`` not one of :data:`SPACES`.
     """
+    if space not in SPACES:
+        raise ValueError(f"unknown sampler space {space!r}; valid choices: {', '.join(SPACES)}")
+    if space == "log":
+        u_lo, u_hi = LogScaledSampler.scaled_box(lo, hi)
+        inner = make_sampler(name, u_lo, u_hi, seed=seed, **kwargs)
+        return LogScaledSampler(inner, lo, hi, decades)
     if name == "random":
         return RandomSampler(lo, hi)
     if name == "rnd":

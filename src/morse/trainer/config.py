@@ -143,6 +143,11 @@ class TrainConfig:
             skips (the paper). At saturated success the hypergradient is estimated from the few failures;
             freezing keeps the weights where the policy succeeds. Skipped steps are counted in
             ``frozen_steps``.
+        explore_space: Where the jump sampler draws its targets (:data:`morse.outer.samplers.SPACES`):
+            ``linear``, the box itself (the paper), or ``log``, a uniform sign and a log-uniform magnitude
+            over ``explore_decades`` orders below the box's bound, the novelty measured in those units
+            (:class:`~morse.outer.samplers.LogScaledSampler`).
+        explore_decades: Orders of magnitude of ``explore_space="log"``.
         jump_floor_below: ``morse`` only: a stalled check jumps with probability 1 while P is below this and
             with the paper's ``1 - P`` at or above it (1.0, the default: with probability 1 at every P < 1).
         perf_episodes: P is the success rate over this many most recent episodes (since the last jump).
@@ -201,6 +206,8 @@ class TrainConfig:
     wait_needs_success: bool = False
     min_try_epochs: int = 0
     freeze_at_success: float | None = None
+    explore_space: str = "linear"
+    explore_decades: float = 3.0
     jump_floor_below: float = 1.0
     perf_episodes: int = 50
     eval_episodes: int = 100
@@ -256,6 +263,12 @@ class TrainConfig:
             raise ValueError(
                 f"unknown hyper_estimator {self.hyper_estimator!r}; valid: {', '.join(HYPER_ESTIMATORS)}"
             )
+        from morse.outer.samplers import SPACES
+
+        if self.explore_space not in SPACES:
+            raise ValueError(f"unknown explore_space {self.explore_space!r}; valid: {', '.join(SPACES)}")
+        if not float(self.explore_decades) > 0:
+            raise ValueError(f"explore_decades must be > 0, got {self.explore_decades}")
         if self.weight_step not in WEIGHT_STEPS:
             raise ValueError(f"unknown weight_step {self.weight_step!r}; valid: {', '.join(WEIGHT_STEPS)}")
         if not float(self.unroll_lr) > 0:

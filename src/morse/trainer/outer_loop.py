@@ -93,7 +93,15 @@ def make_explorer(
         return None
     lo, hi = bounds
     kw = {"normalize": True} if (spec.explorer == "morse" and spec.sampler == "rnd") else {}
-    sampler = make_sampler(spec.sampler, np.full(k, lo), np.full(k, hi), seed=cfg.seed, **kw)
+    sampler = make_sampler(
+        spec.sampler,
+        np.full(k, lo),
+        np.full(k, hi),
+        seed=cfg.seed,
+        space=cfg.explore_space,
+        decades=cfg.explore_decades,
+        **kw,
+    )
     if sampler.needs_evaluation:
         raise ValueError(
             f"sampler {spec.sampler!r} needs candidate evaluations, which RL does not provide; use random, "

@@ -56,6 +56,8 @@ class MorseConfig:
         inner_patience: As ``TrainConfig.inner_patience``.
         wait_needs_success: As ``TrainConfig.wait_needs_success``.
         freeze_at_success: As ``TrainConfig.freeze_at_success``.
+        explore_space: As ``TrainConfig.explore_space``.
+        explore_decades: As ``TrainConfig.explore_decades``.
         jump_floor_below: As ``TrainConfig.jump_floor_below``.
         perf_episodes: As ``TrainConfig.perf_episodes`` (episodes counted in the order they end).
     """
@@ -86,6 +88,8 @@ class MorseConfig:
     inner_patience: int = _D.inner_patience
     wait_needs_success: bool = _D.wait_needs_success
     freeze_at_success: float | None = _D.freeze_at_success
+    explore_space: str = _D.explore_space
+    explore_decades: float = _D.explore_decades
     jump_floor_below: float = _D.jump_floor_below
     perf_episodes: int = _D.perf_episodes
 
