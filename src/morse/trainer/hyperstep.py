@@ -142,6 +142,7 @@ def hyper_step(
             return u
 
     out = HyperStep()
+    adam = cfg.weight_step == "adam"
     for it in range(cfg.max_weight_updates):
         w = weights(w_obs)
         dj_dw = dj_dw_at(w.detach().requires_grad_(True))
@@ -156,7 +157,6 @@ def hyper_step(
             out.norm, out.gate = g_norm, gate
         if gate <= 0.0 or not g_norm > 0:
             break
-        adam = cfg.weight_step == "adam"
         scale = 1.0 if adam else gate * math.sqrt(weights.k) / g_norm
         weight_opt.zero_grad(set_to_none=True)
         for p, g in zip(phi, grads, strict=True):
