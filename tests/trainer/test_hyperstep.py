@@ -9,7 +9,7 @@ from tests.bandit import bandit_task
 
 from morse.trainer.api import run_training
 from morse.trainer.config import TrainConfig
-from morse.trainer.hyperstep import hyper_step, signal_gate
+from morse.trainer.hyperstep import _log_step, hyper_step, signal_gate
 from morse.trainer.trainer import Trainer
 
 
@@ -73,6 +73,41 @@ def test_the_adam_step_moves_every_weight_by_lr_coef_times_the_gate_on_its_first
     assert np.ptp(moved["rms"]) > 10 * np.ptp(moved["adam"])  # rms keeps the hypergradient's direction
 
 
+def test_the_log_step_moves_each_weight_by_a_fraction_of_itself():
+    """``weight_step="log"``: ``log |c|`` moves by ``lr_log * gate`` RMS, so a weight a hundred times smaller
+    moves a hundred times less for the same relative push; ``rms`` moves it by the same absolute amounts."""
+    init = {"task": 0.5, "a": 0.005, "b": 0.05}
+    moved = {}
+    for kind in ("rms", "log"):
+        tr, batch = _trainer_and_batch(
+            success=True, weight_step=kind, min_weight_updates=1, max_weight_updates=1, init_weights=init
+        )
+        before = tr.weights.constant().astype(np.float64)
+        step = hyper_step(tr.learner, tr.weights, tr.weight_opt, tr.cfg, batch)
+        assert step.updates == 1 and step.gate > 0
+        after = tr.weights.constant().astype(np.float64)
+        moved[kind] = np.abs(np.log(after / before))
+    want = TrainConfig().lr_log * step.gate
+    assert float(np.sqrt((moved["log"] ** 2).mean())) == pytest.approx(want, rel=1e-3)
+    # rms's absolute step is a large fraction of the smallest weight and a small one of the largest
+    assert moved["rms"][1] > 10 * moved["rms"][0]
+    assert moved["log"].max() < 0.2 * moved["rms"][1]
+
+
+def test_the_log_step_keeps_signs_and_leaves_a_zero_weight_at_zero():
+    c = torch.tensor([0.5, -0.02, 0.0])
+    delta = _log_step(c, torch.tensor([-3.0, 5.0, 7.0]), gate=1.0, lr_log=0.5)
+    new = c + delta
+    assert new[0] < c[0] and 0 < float(new[0])  # pushed down, never through 0
+    assert new[1] < 0 and abs(float(new[1])) < 0.02  # dJ/du = c dJ/dc < 0 for the negative weight
+    assert float(new[2]) == 0.0
+    u = torch.log(new[:2].abs()) - torch.log(c[:2].abs())
+    assert float(u.pow(2).mean().sqrt()) == pytest.approx(0.5 * (3 / 2) ** 0.5, rel=1e-5)
+    assert (_log_step(torch.zeros(3), torch.ones(3), 1.0, 0.1) == 0).all()
+    with pytest.raises(ValueError, match=r"lr_log must be > 0, got 0"):
+        TrainConfig(lr_log=0)
+
+
 def test_the_adam_step_restarts_its_moments_at_a_jump():
     tr, batch = _trainer_and_batch(success=True, weight_step="adam")
     assert isinstance(tr.weight_opt, torch.optim.Adam)
@@ -80,7 +115,7 @@ def test_the_adam_step_restarts_its_moments_at_a_jump():
     assert tr.weight_opt.state  # moments after the step
     tr.outer.jump(tr, np.full(tr.weights.k, 0.5), reset_policy=False)
     assert isinstance(tr.weight_opt, torch.optim.Adam) and not tr.weight_opt.state
-    with pytest.raises(ValueError, match=r"unknown weight_step 'sgd'; valid: rms, adam"):
+    with pytest.raises(ValueError, match=r"unknown weight_step 'sgd'; valid: rms, adam, log"):
         TrainConfig(weight_step="sgd")
 
 
@@ -126,10 +161,11 @@ def test_a_run_with_the_unroll_estimator_takes_weight_steps_and_resumes_exactly(
     assert implicit.weights != full.weights  # the option reaches the trainer's weight step
 
 
-def test_a_run_with_the_adam_weight_step_resumes_exactly_and_differs_from_rms(tmp_path):
+@pytest.mark.parametrize("kind", ["adam", "log"])
+def test_a_run_with_another_weight_step_resumes_exactly_and_differs_from_rms(tmp_path, kind):
     task = bandit_task()
     kw = dict(task="bandit", method="gradient", total_steps=64 * 30, seed=5, n_envs=8, n_steps=8)
-    cfg = TrainConfig(**kw, checkpoint_every=3, weight_step="adam", learner={"lr": 0.01})
+    cfg = TrainConfig(**kw, checkpoint_every=3, weight_step=kind, learner={"lr": 0.01})
     full = run_training(cfg, tmp_path / "full", task=task, progress=False)
     run_training(cfg, tmp_path / "cut", task=task, progress=False, stop_after_epochs=13)
     resumed = run_training(cfg, tmp_path / "cut", task=task, resume=True, progress=False)

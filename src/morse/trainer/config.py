@@ -25,7 +25,7 @@ ALGOS = ("reinforce", "ppo")
 #: through unrolled inner steps (:mod:`morse.outer.metagrad`).
 HYPER_ESTIMATORS = ("implicit", "unroll")
 #: How a weight update turns the hypergradient into a step of the weights (``TrainConfig.weight_step``).
-WEIGHT_STEPS = ("rms", "adam")
+WEIGHT_STEPS = ("rms", "adam", "log")
 
 
 @dataclass(frozen=True)
@@ -119,8 +119,13 @@ class TrainConfig:
         weight_step: How an update turns the hypergradient into a step (:data:`WEIGHT_STEPS`): ``rms``
             normalises the whole step of ``c`` to ``lr_coef`` RMS per component (the direction is the
             hypergradient's); ``adam`` is Adam with ``lr_coef`` / ``lr_net`` (the paper's optimiser,
-            App. A.2), each coordinate normalised by its own moments, which restart at every jump. Both
-            scale the step by the signal gate.
+            App. A.2), each coordinate normalised by its own moments, which restart at every jump;
+            ``log`` moves the magnitudes ``log |c_k|`` by ``lr_log`` RMS along their own hypergradient
+            (``c_k dJ/dc_k``): each weight changes by a fraction of itself and keeps its sign, so weights
+            decades apart move in proportion (``delta_psi`` steps as with ``rms``). All scale the step by
+            the signal gate.
+        lr_log: ``weight_step="log"`` only: the RMS change of ``log |c_k|`` per weight update at full
+            signal (0.01: about 1 % of each weight).
         min_weight_updates: Least weight updates per outer step while the signal lasts (App. A.2: 3).
         max_weight_updates: Most weight updates per outer step (App. A.2: 10); each recomputes the
             hypergradient at the updated weights.
@@ -196,6 +201,7 @@ class TrainConfig:
     lr_coef: float = 0.0025
     lr_net: float = 0.0005
     weight_step: str = "rms"
+    lr_log: float = 0.01
     min_weight_updates: int = 3
     max_weight_updates: int = 10
     hyper_signal_z: float = 3.0
@@ -271,6 +277,8 @@ class TrainConfig:
             raise ValueError(f"explore_decades must be > 0, got {self.explore_decades}")
         if self.weight_step not in WEIGHT_STEPS:
             raise ValueError(f"unknown weight_step {self.weight_step!r}; valid: {', '.join(WEIGHT_STEPS)}")
+        if not float(self.lr_log) > 0:
+            raise ValueError(f"lr_log must be > 0, got {self.lr_log}")
         if not float(self.unroll_lr) > 0:
             raise ValueError(f"unroll_lr must be > 0, got {self.unroll_lr}")
         if self.hyper_signal_z != 0 and self.hyper_signal_z <= 1:

@@ -74,6 +74,17 @@ def _step_scaled(opt: torch.optim.Optimizer, lr_scale: float) -> None:
             group["lr"] = lr
 
 
+def _log_step(c: torch.Tensor, dj_dc: torch.Tensor, gate: float, lr_log: float) -> torch.Tensor:
+    """The change of ``c [K]`` that moves ``u = log |c|`` by ``lr_log * gate`` RMS along ``dJ/du = c dJ/dc``
+    (``dj_dc [K]``): ``c (exp(du) - 1)``. A weight at exactly 0 stays there; no weight changes sign."""
+    dj_du = c * dj_dc
+    norm = float(dj_du.double().norm())
+    if not norm > 0:
+        return torch.zeros_like(c)
+    du = dj_du * (lr_log * gate * math.sqrt(c.numel()) / norm)
+    return c * torch.expm1(du)
+
+
 def hyper_step(
     learner: Any, weights: RewardWeights, weight_opt: torch.optim.Optimizer, cfg: Any, batch: Any
 ) -> HyperStep:
@@ -83,7 +94,8 @@ def hyper_step(
     hypergradient's direction, scaled by the signal gate (:func:`signal_gate`); ``delta_psi`` moves by
     ``cfg.lr_net`` times its gradient in the same units (``weight_opt`` is plain SGD with those learning
     rates). With ``"adam"``, ``weight_opt`` is Adam on the raw hypergradient, its learning rates scaled
-    by the gate for the step. No step is taken when no episode
+    by the gate for the step. With ``"log"``, ``c`` moves by :func:`_log_step` (``cfg.lr_log`` RMS in
+    ``log |c|``) and ``delta_psi`` as with ``"rms"``. No step is taken when no episode
     of the batch succeeded (``R_task`` is 0 everywhere: no task signal) or the gate is shut; the updates
     stop after ``min_weight_updates`` while the gate is partly open, after ``max_weight_updates`` at full
     signal. With ``cfg.hyper_estimator = "unroll"`` there is no solve: each update unrolls
@@ -161,6 +173,8 @@ def hyper_step(
         weight_opt.zero_grad(set_to_none=True)
         for p, g in zip(phi, grads, strict=True):
             p.grad = -g * scale  # the optimiser minimises; we ascend J
+        if cfg.weight_step == "log":
+            phi[0].grad = -_log_step(phi[0].detach(), grads[0], gate, cfg.lr_log) / cfg.lr_coef
         _step_scaled(weight_opt, gate if adam else 1.0)
         weights.project()
         out.updates += 1

@@ -158,9 +158,9 @@ class OuterLoop:
         self._judged = False
 
     def _weight_optimizer(self) -> torch.optim.Optimizer:
-        """Plain SGD for ``weight_step="rms"`` (:func:`hyper_step` hands it gradients already scaled to the
-        step it wants); Adam for ``"adam"``, its ``eps`` negligible so that the step does not depend on the
-        hypergradient's scale. A new one (fresh moments) after every jump."""
+        """Plain SGD for ``weight_step="rms"`` and ``"log"`` (:func:`hyper_step` hands it gradients already
+        scaled to the step it wants); Adam for ``"adam"``, its ``eps`` negligible so that the step does not
+        depend on the hypergradient's scale. A new one (fresh moments) after every jump."""
         groups = self.weights.param_groups(self.cfg.lr_coef, self.cfg.lr_net)
         if self.cfg.weight_step == "adam":
             return torch.optim.Adam(groups, betas=(0.9, 0.999), eps=1e-12)

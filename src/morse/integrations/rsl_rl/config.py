@@ -46,6 +46,7 @@ class MorseConfig:
         lr_coef: As ``TrainConfig.lr_coef``.
         lr_net: As ``TrainConfig.lr_net``.
         weight_step: As ``TrainConfig.weight_step``.
+        lr_log: As ``TrainConfig.lr_log``.
         min_weight_updates: As ``TrainConfig.min_weight_updates``.
         max_weight_updates: As ``TrainConfig.max_weight_updates``.
         hyper_signal_z: As ``TrainConfig.hyper_signal_z``.
@@ -79,6 +80,7 @@ class MorseConfig:
     lr_coef: float = _D.lr_coef
     lr_net: float = _D.lr_net
     weight_step: str = _D.weight_step
+    lr_log: float = _D.lr_log
     min_weight_updates: int = _D.min_weight_updates
     max_weight_updates: int = _D.max_weight_updates
     hyper_signal_z: float = _D.hyper_signal_z
