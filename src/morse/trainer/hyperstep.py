@@ -173,7 +173,7 @@ def hyper_step(
         weight_opt.zero_grad(set_to_none=True)
         for p, g in zip(phi, grads, strict=True):
             p.grad = -g * scale  # the optimiser minimises; we ascend J
-        if cfg.weight_step == "log":
+        if cfg.weight_step == "log":  # c's SGD group has lr lr_coef: this gradient makes it take the log step
             phi[0].grad = -_log_step(phi[0].detach(), grads[0], gate, cfg.lr_log) / cfg.lr_coef
         _step_scaled(weight_opt, gate if adam else 1.0)
         weights.project()
