@@ -118,6 +118,31 @@ def test_state_dependent_w_of_s_matches_the_trainer(run_copy):
             break
 
 
+def test_a_relative_correction_is_exported_as_the_trainer_applies_it(tmp_path):
+    run = tmp_path / "relative"
+    _train(run, state_correction="relative")
+    _perturb_delta(run)
+    _, path = export_run(run, task=pointmass_task())
+    loaded = morse.load_weights(path)
+    assert loaded.network["form"] == "relative" and loaded.module().relative
+    cfg = TrainConfig.from_dict(RunDir(run).read_config())
+    trainer = Trainer(cfg, pointmass_task())
+    trainer.load_state_dict(RunDir(run).load_checkpoint())
+    obs = np.random.default_rng(1).normal(size=(9, 2)).astype(np.float32)
+    with torch.no_grad():
+        want = trainer.weights(torch.as_tensor(trainer.learner.transform_obs(obs, False))).double().numpy()
+    np.testing.assert_allclose(loaded.at(obs), want, atol=1e-6)
+    assert np.ptp(want, axis=0).max() > 1e-3
+    data = json.loads(path.read_text())
+    del data["network"]["form"]  # a file from before the key existed reads as additive
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    assert not morse.load_weights(tmp_path / "old.json").module().relative
+    data["network"]["form"] = "multiplicative"
+    (tmp_path / "bad.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"bad.json is a malformed .*network.form 'multiplicative'"):
+        morse.load_weights(tmp_path / "bad.json")
+
+
 def test_final_point_is_best_state_when_the_run_returned_to_it(run_copy):
     rd = RunDir(run_copy)
     ckpt = rd.load_checkpoint()

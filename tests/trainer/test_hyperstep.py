@@ -174,3 +174,31 @@ def test_a_run_with_another_weight_step_resumes_exactly_and_differs_from_rms(tmp
     assert resumed.weights == full.weights and full.history[-1]["weight_updates"] > 0
     rms = run_training(TrainConfig(**kw, learner={"lr": 0.01}), tmp_path / "rms", task=task, progress=False)
     assert rms.weights != full.weights  # the option reaches the trainer's weight step
+
+
+def test_a_relative_correction_is_the_same_fraction_of_the_weights_at_any_scale():
+    """``state_correction="relative"``: with every weight 100 times smaller, the step of ``delta_psi`` changes
+    ``w(s)`` by the same fractions (the shaped advantage is normalised, so ``c dJ/dc`` does not depend on the
+    scale); the additive correction changes the smaller weights by 100 times the fraction."""
+    big = {"task": 0.5, "a": 0.2, "b": 0.4}
+    frac = {}
+    for form in ("additive", "relative"):
+        for scale in (1.0, 0.01):
+            tr, batch = _trainer_and_batch(
+                success=True,
+                weight_step="log",
+                state_correction=form,
+                init_weights={k: v * scale for k, v in big.items()},
+            )
+            step = hyper_step(tr.learner, tr.weights, tr.weight_opt, tr.cfg, batch)
+            assert step.updates >= 1 and step.gate > 0
+            with torch.no_grad():
+                w = tr.weights(batch.weight_obs).reshape(-1, 3).double()
+            c = torch.as_tensor(tr.weights.constant())
+            frac[form, scale] = (w / c - 1).numpy()  # [T + 1 * N, K]: the correction as a fraction of c
+            assert np.abs(frac[form, scale]).max() > 1e-5  # delta_psi moved
+    np.testing.assert_allclose(frac["relative", 0.01], frac["relative", 1.0], rtol=1e-3, atol=1e-7)
+    ratio = np.abs(frac["additive", 0.01]).max() / np.abs(frac["additive", 1.0]).max()
+    assert ratio == pytest.approx(100, rel=0.05)
+    with pytest.raises(ValueError, match=r"unknown state_correction 'log'; valid: additive, relative"):
+        TrainConfig(state_correction="log")

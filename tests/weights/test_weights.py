@@ -31,3 +31,21 @@ def test_weights_are_differentiable_in_coef_and_network():
     w = RewardWeights(np.array([0.5, 0.5]), (0.0, 1.0), obs_dim=2, state_dependent=True)
     (w(torch.randn(4, 2)) * torch.tensor([1.0, -1.0])).sum().backward()
     assert w.coef.grad is not None and w.delta[-1].weight.grad is not None
+
+
+def test_the_relative_correction_scales_each_weight_by_a_state_dependent_factor():
+    c = np.array([0.3, -0.005, 0.0])
+    w = RewardWeights(c, (-1.0, 1.0), obs_dim=2, state_dependent=True, relative=True)
+    x = torch.randn(6, 2)
+    torch.testing.assert_close(w(x), torch.as_tensor(c, dtype=torch.float32).expand(6, 3))  # fresh: c
+    with torch.no_grad():
+        w.delta[-1].weight.fill_(0.01)
+        w.delta[-1].bias.copy_(torch.tensor([0.1, 0.1, 0.1]))
+    out = w(x)
+    factor = out[:, :2] / torch.as_tensor(c[:2], dtype=torch.float32)
+    torch.testing.assert_close(factor[:, 0], factor[:, 1])  # the same fraction of the small weight
+    assert (factor > 0).all() and factor.std() > 0.01  # sign kept, and it varies with the state
+    assert (out[:, 2] == 0).all()  # a weight at 0 stays 0
+    additive = RewardWeights(c, (-1.0, 1.0), obs_dim=2, state_dependent=True)
+    additive.load_state_dict(w.state_dict())
+    assert (additive(x)[:, 1] > 0).any()  # the additive correction flips the small weight's sign

@@ -26,6 +26,8 @@ ALGOS = ("reinforce", "ppo")
 HYPER_ESTIMATORS = ("implicit", "unroll")
 #: How a weight update turns the hypergradient into a step of the weights (``TrainConfig.weight_step``).
 WEIGHT_STEPS = ("rms", "adam", "log")
+#: How ``delta_psi`` corrects the constant weights (``TrainConfig.state_correction``).
+STATE_CORRECTIONS = ("additive", "relative")
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,11 @@ class TrainConfig:
             ``clip((z - 1) / (hyper_signal_z - 1), 0, 1)``: no step at noise level (``z ~ 1``) or without
             task signal, a full step from ``z >= hyper_signal_z``. 0 disables the gate.
         state_dependent: Learn ``w(s) = clip(c + delta_psi(s))`` rather than constant weights.
+        state_correction: How ``delta_psi`` corrects ``c`` (:data:`STATE_CORRECTIONS`): ``additive``,
+            ``c + delta_psi(s)`` (App. A.2), or ``relative``, ``c * exp(delta_psi(s))``: each weight times a
+            state-dependent factor, so the correction keeps the weight's sign and is the same fraction of a
+            small weight as of a large one (a weight at 0 stays 0); its step is normalised by
+            ``||c dJ/dc||`` (the hypergradient in ``log |c|``) rather than ``||dJ/dc||``.
         alpha: Improvement threshold of the exploration trigger.
         inner_converge_tol: ``morse`` only: postpone a check while the shaped episode return still grows by
             more than this (relative) from one check window to the next (the policy has not converged).
@@ -206,6 +213,7 @@ class TrainConfig:
     max_weight_updates: int = 10
     hyper_signal_z: float = 3.0
     state_dependent: bool = True
+    state_correction: str = "additive"
     alpha: float = 0.05
     inner_converge_tol: float = 0.05
     inner_patience: int = 4
@@ -277,6 +285,10 @@ class TrainConfig:
             raise ValueError(f"explore_decades must be > 0, got {self.explore_decades}")
         if self.weight_step not in WEIGHT_STEPS:
             raise ValueError(f"unknown weight_step {self.weight_step!r}; valid: {', '.join(WEIGHT_STEPS)}")
+        if self.state_correction not in STATE_CORRECTIONS:
+            raise ValueError(
+                f"unknown state_correction {self.state_correction!r}; valid: {', '.join(STATE_CORRECTIONS)}"
+            )
         if not float(self.lr_log) > 0:
             raise ValueError(f"lr_log must be > 0, got {self.lr_log}")
         if not float(self.unroll_lr) > 0:

@@ -66,7 +66,7 @@ def _point(
     return ckpt, "final"
 
 
-def _weights_module(state: dict[str, Any], task: Task, path: Path) -> RewardWeights:
+def _weights_module(state: dict[str, Any], task: Task, path: Path, relative: bool) -> RewardWeights:
     from morse.tasks.task import TaskError
     from morse.weights.weights import RewardWeights
 
@@ -83,6 +83,7 @@ def _weights_module(state: dict[str, Any], task: Task, path: Path) -> RewardWeig
         obs_dim=0 if first is None else int(first.shape[1]),
         state_dependent=first is not None,
         hidden=32 if first is None else int(first.shape[0]),
+        relative=relative,
     )
     w.load_state_dict(sd)
     return w
@@ -143,7 +144,7 @@ def export_run(
         )
     try:
         state, label = _point(path, ckpt, summary, which, str(config.get("method")))
-        weights = _weights_module(state, task_obj, path)
+        weights = _weights_module(state, task_obj, path, config.get("state_correction") == "relative")
         obs_norm = state["learner"].get("obs_norm")
     except (KeyError, AttributeError, RuntimeError) as exc:
         raise ValueError(

@@ -85,6 +85,13 @@ def _log_step(c: torch.Tensor, dj_dc: torch.Tensor, gate: float, lr_log: float) 
     return c * torch.expm1(du)
 
 
+def _log_scale(c: torch.Tensor, dj_dc: torch.Tensor, gate: float) -> float:
+    """The step scale of a relative ``delta_psi`` (in ``log |w|``): ``gate sqrt(K) / ||c dJ/dc||``, the
+    rms normalisation taken in log units (0 when every weight is 0)."""
+    norm = float((c * dj_dc).double().norm())
+    return gate * math.sqrt(c.numel()) / norm if norm > 0 else 0.0
+
+
 def hyper_step(
     learner: Any, weights: RewardWeights, weight_opt: torch.optim.Optimizer, cfg: Any, batch: Any
 ) -> HyperStep:
@@ -95,8 +102,9 @@ def hyper_step(
     ``cfg.lr_net`` times its gradient in the same units (``weight_opt`` is plain SGD with those learning
     rates). With ``"adam"``, ``weight_opt`` is Adam on the raw hypergradient, its learning rates scaled
     by the gate for the step. With ``"log"``, ``c`` moves by :func:`_log_step` (``cfg.lr_log`` RMS in
-    ``log |c|``) and ``delta_psi`` as with ``"rms"``. No step is taken when no episode
-    of the batch succeeded (``R_task`` is 0 everywhere: no task signal) or the gate is shut; the updates
+    ``log |c|``) and ``delta_psi`` as with ``"rms"``. A relative ``delta_psi`` (``cfg.state_correction``)
+    is normalised by ``||c dJ/dc||`` instead of ``||dJ/dc||``. No step is taken when no episode of the batch
+    succeeded (``R_task`` is 0 everywhere: no task signal) or the gate is shut; the updates
     stop after ``min_weight_updates`` while the gate is partly open, after ``max_weight_updates`` at full
     signal. With ``cfg.hyper_estimator = "unroll"`` there is no solve: each update unrolls
     ``cfg.unroll_steps`` inner steps (its ``norm`` is then on the scale of the unrolled step size, not
@@ -170,9 +178,10 @@ def hyper_step(
         if gate <= 0.0 or not g_norm > 0:
             break
         scale = 1.0 if adam else gate * math.sqrt(weights.k) / g_norm
+        net_scale = scale if adam or not weights.relative else _log_scale(phi[0].detach(), grads[0], gate)
         weight_opt.zero_grad(set_to_none=True)
-        for p, g in zip(phi, grads, strict=True):
-            p.grad = -g * scale  # the optimiser minimises; we ascend J
+        for i, (p, g) in enumerate(zip(phi, grads, strict=True)):
+            p.grad = -g * (scale if i == 0 else net_scale)  # the optimiser minimises; we ascend J
         if cfg.weight_step == "log":  # c's SGD group has lr lr_coef: this gradient makes it take the log step
             phi[0].grad = -_log_step(phi[0].detach(), grads[0], gate, cfg.lr_log) / cfg.lr_coef
         _step_scaled(weight_opt, gate if adam else 1.0)

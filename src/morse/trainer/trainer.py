@@ -81,6 +81,7 @@ class Trainer:
             self.task.bounds,
             self.runner.obs_dim,
             config.state_dependent and not self.spec.oracle and self.spec.gradient,
+            relative=config.state_correction == "relative",
         ).to(self.device)
         self.learner = make_learner(
             config.algo,

@@ -8,12 +8,14 @@ state-dependent weights, the ``delta_psi`` network with the observation normalis
     {"format": "morse-weights", "version": 1, "task": "cartpole-mo", "names": ["task", ...],
      "weights": {"task": 0.41, ...}, "bounds": [0.0, 1.0], "which": "final", "source": {...},
      "network": null | {"hidden": 32, "obs_dim": 4, "state_dict": {"0.weight": [[...]], ...},
+                        "form": "additive" | "relative",
                         "obs_norm": null | {"mean": [...], "var": [...], "clip": 10.0, "eps": 1e-8}}}
 
 :class:`ExportedWeights` is a read-only mapping name -> constant weight, so it is what
 :class:`morse.ShapedReward` takes (``ShapedReward(env, task, morse.load_weights(path))``); ShapedReward
 applies the constant weights ``c``. :meth:`ExportedWeights.at` gives the state-dependent
-``w(s) = clip(c + delta_psi(norm(s)), lo, hi)`` as the trainer computed it, for a learner that wants it.
+``w(s) = clip(c + delta_psi(norm(s)), lo, hi)`` (``form`` relative: ``c * exp(delta_psi(norm(s)))``, a file
+without ``form`` is additive) as the trainer computed it, for a learner that wants it.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from morse.weights.weights import RewardWeights
 FORMAT = "morse-weights"
 VERSION = 1
 _NORM_KEYS = ("mean", "var", "clip", "eps")
+_FORMS = ("additive", "relative")
 
 
 class NamedTask(Protocol):
@@ -55,7 +58,8 @@ class ExportedWeights(Mapping[str, float]):
         which: ``"final"`` (the run's final point), ``"best"`` (the explorer's best point) or
             ``"checkpoint"`` (the last checkpoint of an unfinished run).
         source: Provenance: run directory, method, seed, epoch, env steps, success rate, commit, code hash.
-        network: ``None`` for constant weights, else ``{"hidden", "obs_dim", "state_dict", "obs_norm"}``
+        network: ``None`` for constant weights, else ``{"hidden", "obs_dim", "state_dict", "form",
+            "obs_norm"}``
             (``state_dict`` of ``delta_psi`` as nested lists; ``obs_norm`` the frozen normalisation of the
             observations it reads, or None).
     """
@@ -113,6 +117,7 @@ class ExportedWeights(Mapping[str, float]):
             obs_dim=0 if net is None else int(net["obs_dim"]),
             state_dependent=net is not None,
             hidden=32 if net is None else int(net["hidden"]),
+            relative=net is not None and net.get("form", "additive") == "relative",
         )
         if net is not None:
             state = {
@@ -186,6 +191,7 @@ def network_dict(weights: RewardWeights, obs_norm: Mapping[str, Any] | None, cli
         "hidden": int(first.out_features),
         "obs_dim": int(first.in_features),
         "state_dict": {k: v.detach().double().tolist() for k, v in weights.delta.state_dict().items()},
+        "form": "relative" if weights.relative else "additive",
         "obs_norm": None
         if obs_norm is None
         else {
@@ -245,6 +251,8 @@ def load_weights(path: str | Path, task: NamedTask | None = None) -> ExportedWei
         if out.network is not None:
             if set(out.network.get("obs_norm") or {}) not in (set(), set(_NORM_KEYS)):
                 raise KeyError("network.obs_norm")
+            if out.network.get("form", "additive") not in _FORMS:
+                raise ValueError(f"network.form {out.network['form']!r} is not one of {', '.join(_FORMS)}")
             out.module()  # the network's shapes must fit its obs_dim and hidden
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise ValueError(f"{path} is a malformed morse weights file: {type(exc).__name__}: {exc}") from exc

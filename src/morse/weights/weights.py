@@ -1,7 +1,10 @@
 """Reward weights ``w(s)``: a constant vector ``c`` plus an optional state-dependent correction.
 
-``w(s) = clip(c + delta_psi(s), lo, hi)`` where ``delta_psi`` is a small MLP whose last layer starts at zero,
-so a fresh ``w`` is the constant ``c`` everywhere (App. A.2). ``c`` is clipped to the box after every update.
+``w(s) = clip(c + delta_psi(s), lo, hi)`` (the paper's additive correction) or, ``relative``,
+``w(s) = clip(c * exp(delta_psi(s)), lo, hi)`` (each weight scaled by a state-dependent factor: its sign
+kept, a correction the same fraction of a small weight as of a large one), where ``delta_psi`` is a small
+MLP whose last layer starts at zero, so a fresh ``w`` is the constant ``c`` everywhere (App. A.2). ``c`` is
+clipped to the box after every update.
 The shaped reward is ``w(s) . R(s, a)`` with ``R = (R_task, R_h1..R_hn)``.
 """
 
@@ -21,6 +24,7 @@ class RewardWeights(nn.Module):
         obs_dim: Flattened observation size (needed when ``state_dependent``).
         state_dependent: Add the ``delta_psi(s)`` network.
         hidden: Hidden width of ``delta_psi``.
+        relative: The correction multiplies, ``c * exp(delta_psi(s))``, rather than adds.
     """
 
     def __init__(
@@ -30,11 +34,13 @@ class RewardWeights(nn.Module):
         obs_dim: int = 0,
         state_dependent: bool = False,
         hidden: int = 32,
+        relative: bool = False,
     ) -> None:
         super().__init__()
         self.lo, self.hi = float(bounds[0]), float(bounds[1])
         self.coef = nn.Parameter(torch.as_tensor(np.asarray(init, dtype=np.float32)).clone())
         self.state_dependent = state_dependent
+        self.relative = bool(relative)
         self.delta: nn.Sequential | None = None
         if state_dependent:
             if obs_dim < 1:
@@ -63,7 +69,7 @@ class RewardWeights(nn.Module):
         """
         w = self.coef.expand(*obs.shape[:-1], self.k)
         if self.delta is not None:
-            w = w + self.delta(obs)
+            w = w * torch.exp(self.delta(obs)) if self.relative else w + self.delta(obs)
         return w.clamp(self.lo, self.hi)
 
     @torch.no_grad()

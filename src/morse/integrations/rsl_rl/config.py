@@ -52,6 +52,7 @@ class MorseConfig:
         hyper_signal_z: As ``TrainConfig.hyper_signal_z``.
         state_dependent: As ``TrainConfig.state_dependent``; ``delta_psi`` reads the actor's (normalised)
             observation.
+        state_correction: As ``TrainConfig.state_correction``.
         alpha: As ``TrainConfig.alpha``.
         inner_converge_tol: As ``TrainConfig.inner_converge_tol``.
         inner_patience: As ``TrainConfig.inner_patience``.
@@ -85,6 +86,7 @@ class MorseConfig:
     max_weight_updates: int = _D.max_weight_updates
     hyper_signal_z: float = _D.hyper_signal_z
     state_dependent: bool = _D.state_dependent
+    state_correction: str = _D.state_correction
     alpha: float = _D.alpha
     inner_converge_tol: float = _D.inner_converge_tol
     inner_patience: int = _D.inner_patience

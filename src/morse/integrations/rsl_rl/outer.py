@@ -78,7 +78,11 @@ def make_outer_loop(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         weights = RewardWeights(
-            init, cfg.bounds, obs_dim, cfg.state_dependent and spec.gradient and not spec.oracle
+            init,
+            cfg.bounds,
+            obs_dim,
+            cfg.state_dependent and spec.gradient and not spec.oracle,
+            relative=cfg.state_correction == "relative",
         ).to(device)
     return OuterLoop(cfg.train_config(), spec, weights, init, rng)
 
