@@ -60,6 +60,14 @@ def _perturb_delta(run: Path, seed: int = 1) -> None:
     rd.save_checkpoint(ckpt)
 
 
+def _trainer_w(run: Path, obs: np.ndarray) -> np.ndarray:
+    """``w(s)`` by the trainer's own path: rebuild it from the run, load the checkpoint, normalise ``obs``."""
+    trainer = Trainer(TrainConfig.from_dict(RunDir(run).read_config()), pointmass_task())
+    trainer.load_state_dict(RunDir(run).load_checkpoint())
+    with torch.no_grad():
+        return trainer.weights(torch.as_tensor(trainer.learner.transform_obs(obs, False))).double().numpy()
+
+
 def test_exported_weights_drive_shaped_reward_as_sum_of_weighted_terms(run_dir, tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert main(["export", str(run_dir), "--out", str(tmp_path / "w.json"), "--task", SPEC]) == 0
@@ -89,13 +97,8 @@ def test_state_dependent_w_of_s_matches_the_trainer(run_copy):
     exported, path = export_run(run_copy, task=pointmass_task())
     assert path == run_copy / "weights.json" and exported.state_dependent
     loaded = morse.load_weights(path)
-    # The trainer's own path: rebuild it from the run, load the checkpoint, normalise, evaluate w(s).
-    cfg = TrainConfig.from_dict(RunDir(run_copy).read_config())
-    trainer = Trainer(cfg, pointmass_task())
-    trainer.load_state_dict(RunDir(run_copy).load_checkpoint())
     obs = np.random.default_rng(0).normal(size=(7, 2)).astype(np.float32)
-    with torch.no_grad():
-        want = trainer.weights(torch.as_tensor(trainer.learner.transform_obs(obs, False))).double().numpy()
+    want = _trainer_w(run_copy, obs)
     got = loaded.at(obs)
     assert got.shape == (7, 3)
     np.testing.assert_allclose(got, want, atol=1e-6)
@@ -125,12 +128,8 @@ def test_a_relative_correction_is_exported_as_the_trainer_applies_it(tmp_path):
     _, path = export_run(run, task=pointmass_task())
     loaded = morse.load_weights(path)
     assert loaded.network["form"] == "relative" and loaded.module().relative
-    cfg = TrainConfig.from_dict(RunDir(run).read_config())
-    trainer = Trainer(cfg, pointmass_task())
-    trainer.load_state_dict(RunDir(run).load_checkpoint())
     obs = np.random.default_rng(1).normal(size=(9, 2)).astype(np.float32)
-    with torch.no_grad():
-        want = trainer.weights(torch.as_tensor(trainer.learner.transform_obs(obs, False))).double().numpy()
+    want = _trainer_w(run, obs)
     np.testing.assert_allclose(loaded.at(obs), want, atol=1e-6)
     assert np.ptp(want, axis=0).max() > 1e-3
     data = json.loads(path.read_text())
