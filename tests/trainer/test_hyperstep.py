@@ -202,3 +202,15 @@ def test_a_relative_correction_is_the_same_fraction_of_the_weights_at_any_scale(
     assert ratio == pytest.approx(100, rel=0.05)
     with pytest.raises(ValueError, match=r"unknown state_correction 'log'; valid: additive, relative"):
         TrainConfig(state_correction="log")
+
+
+def test_a_relative_correction_moves_its_parameters_by_lr_net_rms():
+    tr, batch = _trainer_and_batch(
+        success=True, state_correction="relative", min_weight_updates=1, max_weight_updates=1
+    )
+    before = torch.cat([p.detach().flatten().clone() for p in tr.weights.delta.parameters()])
+    step = hyper_step(tr.learner, tr.weights, tr.weight_opt, tr.cfg, batch)
+    assert step.updates == 1 and step.gate > 0
+    after = torch.cat([p.detach().flatten() for p in tr.weights.delta.parameters()])
+    rms = float((after - before).double().pow(2).mean().sqrt())
+    assert rms == pytest.approx(tr.cfg.lr_net * step.gate, rel=1e-4)

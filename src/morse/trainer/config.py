@@ -139,8 +139,9 @@ class TrainConfig:
         state_correction: How ``delta_psi`` corrects ``c`` (:data:`STATE_CORRECTIONS`): ``additive``,
             ``c + delta_psi(s)`` (App. A.2), or ``relative``, ``c * exp(delta_psi(s))``: each weight times a
             state-dependent factor, so the correction keeps the weight's sign and is the same fraction of a
-            small weight as of a large one (a weight at 0 stays 0); its step is normalised by
-            ``||c dJ/dc||`` (the hypergradient in ``log |c|``) rather than ``||dJ/dc||``.
+            small weight as of a large one (a weight at 0 stays 0); with ``rms`` and ``log``, its step
+            is normalised by its own gradient, each parameter of ``delta_psi`` moving by ``lr_net`` RMS
+            per update at full signal (as the paper's Adam moves them), rather than by ``||dJ/dc||``.
         alpha: Improvement threshold of the exploration trigger.
         inner_converge_tol: ``morse`` only: postpone a check while the shaped episode return still grows by
             more than this (relative) from one check window to the next (the policy has not converged).

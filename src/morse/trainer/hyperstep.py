@@ -85,11 +85,11 @@ def _log_step(c: torch.Tensor, dj_dc: torch.Tensor, gate: float, lr_log: float) 
     return c * torch.expm1(du)
 
 
-def _log_scale(c: torch.Tensor, dj_dc: torch.Tensor, gate: float) -> float:
-    """The step scale of a relative ``delta_psi`` (in ``log |w|``): ``gate sqrt(K) / ||c dJ/dc||``, the
-    rms normalisation taken in log units (0 when every weight is 0)."""
-    norm = float((c * dj_dc).double().norm())
-    return gate * math.sqrt(c.numel()) / norm if norm > 0 else 0.0
+def _own_scale(grads: list[torch.Tensor], gate: float) -> float:
+    """The step scale that moves parameters with gradients ``grads`` by their learning rate times ``gate``
+    RMS per parameter: ``gate sqrt(P) / ||grads||`` (0 for a zero gradient)."""
+    norm = math.sqrt(sum(float(g.double().pow(2).sum()) for g in grads))
+    return gate * math.sqrt(sum(g.numel() for g in grads)) / norm if norm > 0 else 0.0
 
 
 def hyper_step(
@@ -103,12 +103,13 @@ def hyper_step(
     rates). With ``"adam"``, ``weight_opt`` is Adam on the raw hypergradient, its learning rates scaled
     by the gate for the step. With ``"log"``, ``c`` moves by :func:`_log_step` (``cfg.lr_log`` RMS in
     ``log |c|``) and ``delta_psi`` as with ``"rms"``. A relative ``delta_psi`` (``cfg.state_correction``)
-    is normalised by ``||c dJ/dc||`` instead of ``||dJ/dc||``. No step is taken when no episode of the batch
-    succeeded (``R_task`` is 0 everywhere: no task signal) or the gate is shut; the updates
-    stop after ``min_weight_updates`` while the gate is partly open, after ``max_weight_updates`` at full
-    signal. With ``cfg.hyper_estimator = "unroll"`` there is no solve: each update unrolls
-    ``cfg.unroll_steps`` inner steps (its ``norm`` is then on the scale of the unrolled step size, not
-    comparable with the implicit one's).
+    is normalised by its own gradient instead, each of its parameters moving by ``cfg.lr_net`` RMS (as
+    the paper's Adam moves them). No step is taken when no episode of the batch succeeded (``R_task`` is 0
+    everywhere: no task signal) or the gate is shut; the updates stop after ``min_weight_updates`` while
+    the gate is partly open, after ``max_weight_updates`` at full signal. With
+    ``cfg.hyper_estimator = "unroll"`` there is no solve: each update unrolls ``cfg.unroll_steps`` inner
+    steps (its ``norm`` is then on the scale of the unrolled step size, not comparable with the implicit
+    one's).
 
     Args:
         learner: The inner learner (:class:`morse.inner.base.Learner`), after its update on ``batch``.
@@ -178,7 +179,7 @@ def hyper_step(
         if gate <= 0.0 or not g_norm > 0:
             break
         scale = 1.0 if adam else gate * math.sqrt(weights.k) / g_norm
-        net_scale = scale if adam or not weights.relative else _log_scale(phi[0].detach(), grads[0], gate)
+        net_scale = scale if adam or not weights.relative else _own_scale(grads[1:], gate)
         weight_opt.zero_grad(set_to_none=True)
         for i, (p, g) in enumerate(zip(phi, grads, strict=True)):
             p.grad = -g * (scale if i == 0 else net_scale)  # the optimiser minimises; we ascend J
