@@ -85,10 +85,10 @@ def _log_step(c: torch.Tensor, dj_dc: torch.Tensor, gate: float, lr_log: float) 
     return c * torch.expm1(du)
 
 
-def _own_scale(grads: list[torch.Tensor], gate: float) -> float:
+def _rms_scale(grads: list[torch.Tensor], gate: float) -> float:
     """The step scale that moves parameters with gradients ``grads`` by their learning rate times ``gate``
     RMS per parameter: ``gate sqrt(P) / ||grads||`` (0 for a zero gradient)."""
-    norm = math.sqrt(sum(float(g.double().pow(2).sum()) for g in grads))
+    norm = float(torch.cat([g.double().flatten() for g in grads]).norm())
     return gate * math.sqrt(sum(g.numel() for g in grads)) / norm if norm > 0 else 0.0
 
 
@@ -178,8 +178,8 @@ def hyper_step(
             out.norm, out.gate = g_norm, gate
         if gate <= 0.0 or not g_norm > 0:
             break
-        scale = 1.0 if adam else gate * math.sqrt(weights.k) / g_norm
-        net_scale = scale if adam or not weights.relative else _own_scale(grads[1:], gate)
+        scale = 1.0 if adam else _rms_scale(grads[:1], gate)
+        net_scale = scale if adam or not weights.relative else _rms_scale(grads[1:], gate)
         weight_opt.zero_grad(set_to_none=True)
         for i, (p, g) in enumerate(zip(phi, grads, strict=True)):
             p.grad = -g * (scale if i == 0 else net_scale)  # the optimiser minimises; we ascend J
