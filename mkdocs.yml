@@ -94,6 +94,7 @@ nav:
           - results/tuning/quadcopter_log_explore: results/files/tuning-quadcopter-log-explore.md
           - results/tuning/quadcopter_landed_vector: results/files/tuning-quadcopter-landed-vector.md
           - results/tuning/quadcopter_log_all: results/files/tuning-quadcopter-log-all.md
+          - results/tuning/quadcopter_log_all_d5: results/files/tuning-quadcopter-log-all-d5.md
           - results/estimators/cartpole_success: results/files/estimators-cartpole-success.md
           - results/headline_1484826/hopper: results/files/headline-hopper-1484826.md
           - results/dr: results/files/dr.md
