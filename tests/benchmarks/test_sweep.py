@@ -117,3 +117,22 @@ def test_a_sweep_of_other_code_is_not_resumed(tmp_path):
         ValueError, match=rf"trial 0 was made by code_hash 0123456789ab, this code is {code_hash()}"
     ):
         run_sweep({**args, "trials": 2}, seed=0)
+
+
+def test_the_report_pairs_the_sweep_with_morse_at_its_budget(tmp_path):
+    from morse.benchmarks.sweep_report import LABEL, write_report
+
+    tpe = {
+        "key": "hopper/hard/s0", "env": "hopper", "level": "hard", "seed": 0, "best_success": 0.5,
+        "cumulative_env_steps": [1_000_000, 2_000_000], "steps_to_target": 1_500_000,
+        "command": "c", "commit": "k", "code_hash": "h",
+        "trials": [{"curve": [[1_000_000, 0.1]]}, {"curve": [[500_000, 0.8], [1_000_000, 1.0]]}],
+    }  # fmt: skip
+    data = {"target": 0.8, "runs": [tpe], "summary": []}
+    morse = {"env": "hopper", "level": "hard", "method": "MORSE", "seed": 0, "env_steps": 2_015_232,
+             "success_rate": 1.0, "curve": [[300_000, 0.9], [2_015_232, 1.0]]}  # fmt: skip
+    write_report(data, tmp_path, [morse])
+    table = (tmp_path / "table.md").read_text()
+    # Success MORSE - TPE = +0.5 on the one seed; TPE's crossing at 1.5M against MORSE's 0.3M.
+    assert f"| hopper | hard | {LABEL}, 2.0M steps | +0.500 | [+0.500, +0.500] | 1 | 1 / 0 / 0 |" in table
+    assert f"| hopper | hard | {LABEL}, 2.0M steps | 1/1 | 1.50 |" in table

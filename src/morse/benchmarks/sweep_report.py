@@ -3,11 +3,15 @@ env steps to the target, and the comparison with the experiment runs of other me
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from morse.benchmarks.speed import first_crossing
+from morse.benchmarks.markdown import captioned_table
+from morse.benchmarks.paired import paired_stats, paired_table
+from morse.benchmarks.speed import first_crossing, speed_stats, speed_table
 from morse.utils.io import atomic_write_text
+from morse.utils.stats import summarize
 
 LABEL = "Optuna TPE (constant weights)"
 
@@ -37,6 +41,7 @@ def write_report(data: dict[str, Any], out: Path, others: list[dict[str, Any]] |
             + (f"{hit:,}" if hit is not None else f"not within {total:,}")
         )
     lines += _comparison(data, others or [])
+    lines += paired_sections([as_run(r) for r in data["runs"]], others or [], data["target"])
     atomic_write_text(out / "table.md", "\n".join(lines) + "\n")
 
 
@@ -100,3 +105,55 @@ def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]
             n_hit = sum(h is not None for h in hits)
             lines.append(f"| {env} | {level} | {method} | {n_hit}/{len(hits)} | {shown} |")
     return lines
+
+
+def comparable_runs(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows of experiment, TPE-sweep and PBT-sweep results files as run rows labelled ``"method, N.NM
+    steps"`` (one method is compared with another at one budget), for the paired reports."""
+    out = []
+    for r in rows:
+        if "error" in r:
+            continue
+        if "trials" in r and "cumulative_env_steps" in r:  # a TPE sweep
+            r = as_run(r)
+        if "curve" not in r or "method" not in r or "success_rate" not in r:
+            continue
+        out.append({**r, "method": budget_label(r["method"], r.get("env_steps", r["curve"][-1][0]))})
+    return out
+
+
+def paired_sections(
+    runs: Sequence[dict[str, Any]], others: Sequence[dict[str, Any]], target: float
+) -> list[str]:
+    """Env steps to ``target`` and final success of every method at the budget of the sweeps ``runs`` (on
+    their env and level; the runs of ``others`` at other budgets are left out), each paired by seed with
+    MORSE at that budget (when ``others`` has such MORSE runs)."""
+    budgets = sorted({budget_label("MORSE", r["env_steps"]) for r in runs})
+    if len(budgets) != 1:
+        return ["", f"Sweeps of several budgets ({', '.join(budgets)}): no comparison at equal env steps."]
+    reference = budgets[0]
+    at = reference.removeprefix("MORSE")  # ", 2.0M steps"
+    cells = {(r["env"], r["level"]) for r in runs}
+    all_runs = [
+        r
+        for r in comparable_runs([*runs, *others])
+        if (r["env"], r["level"]) in cells and r["method"].endswith(at)
+    ]
+    lines: list[str] = []
+    if not any(r["method"] == reference for r in all_runs):
+        lines += ["", f"No MORSE runs at the sweeps' budget ({reference}) to pair with."]
+    lines += speed_table(speed_stats(all_runs, target, reference=reference))
+    groups: dict[tuple[str, str, str], list[float]] = {}
+    for r in all_runs:
+        groups.setdefault((r["env"], r["level"], r["method"]), []).append(float(r["success_rate"]))
+    lines += captioned_table(
+        "Final success (deterministic policy on fresh episodes: a sweep's pick, a run's final policy), "
+        "bootstrap 95 % CI over seeds.",
+        ["env", "level", "method", "success (mean)", "95 % CI", "n"],
+        [
+            [e, lv, m, f"{s['mean']:.3f}", f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]", str(s["n"])]
+            for (e, lv, m), v in sorted(groups.items())
+            for s in [summarize(v)]
+        ],
+    )
+    return lines + paired_table(paired_stats(all_runs, reference=reference))
