@@ -89,6 +89,7 @@ nav:
           - results/isaac_headline_dbe9bc5: results/files/isaac-headline-dbe9bc5.md
           - results/headline/hopper: results/files/headline-hopper.md
           - results/mujoco_optuna_hard: results/files/mujoco-optuna-hard.md
+          - results/mujoco_pbt: results/files/mujoco-pbt.md
           - results/adam_step_hopper: results/files/adam-step-hopper.md
           - results/samplers_rl/hopper: results/files/samplers-rl-hopper.md
           - results/headline_afd6b0a/halfcheetah: results/files/headline-halfcheetah-afd6b0a.md
