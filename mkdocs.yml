@@ -85,6 +85,7 @@ nav:
           - results/isaac_headline: results/files/isaac-headline.md
           - results/isaac_log_all: results/files/isaac-log-all.md
           - results/isaac_optuna: results/files/isaac-optuna.md
+          - results/isaac_pbt: results/files/isaac-pbt.md
           - results/isaac_headline_3762847: results/files/isaac-headline-3762847.md
           - results/isaac_headline_dbe9bc5: results/files/isaac-headline-dbe9bc5.md
           - results/headline/hopper: results/files/headline-hopper.md
