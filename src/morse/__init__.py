@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from morse.integrations.gymnasium import ShapedReward
     from morse.outer.optimize import OptimizeResult, optimize
-    from morse.tasks import Episode, Task, TaskError, make_task, register
+    from morse.tasks import ENV_REWARD, Episode, Task, TaskError, make_task, register
     from morse.trainer.api import TrainResult, train
     from morse.weights.exported import load_weights
 
@@ -24,6 +24,7 @@ _LAZY: dict[str, str] = {
     "ShapedReward": "morse.integrations.gymnasium",
     "OptimizeResult": "morse.outer.optimize",
     "optimize": "morse.outer.optimize",
+    "ENV_REWARD": "morse.tasks",
     "Episode": "morse.tasks",
     "Task": "morse.tasks",
     "TaskError": "morse.tasks",
@@ -35,6 +36,7 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
+    "ENV_REWARD",
     "Episode",
     "OptimizeResult",
     "ShapedReward",

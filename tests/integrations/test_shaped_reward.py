@@ -87,6 +87,20 @@ def test_failed_episode_gets_no_task_reward_and_actions_are_clipped():
         env.step(np.zeros(1, dtype=np.float32))  # the episode ended
 
 
+def test_an_env_reward_term_is_the_wrapped_envs_reward():
+    task = Task(
+        name="walk-paid",
+        make_env=WalkEnv,
+        terms={"progress": lambda o, a, n, i: float(n[0] - o[0]), "env": morse.ENV_REWARD},
+        success=lambda ep: False,
+    )
+    env = morse.ShapedReward(task.make_env(), task, {"progress": 0.5, "env": 0.01})
+    steps = _episode(env, [0.5, 1.0])
+    for (reward, _, _, info), a in zip(steps, [0.5, 1.0], strict=True):
+        assert info["morse_terms"]["env"] == info[morse.ENV_REWARD] == 123.0
+        assert reward == pytest.approx(0.5 * a + 0.01 * 123.0)
+
+
 def test_missing_weights_are_zero():
     env = morse.ShapedReward(WalkEnv(), walk_task(), {"speed": 1.0})
     steps = _episode(env, [1.0, 1.0, 1.0, 1.0])  # success, but task weight 0

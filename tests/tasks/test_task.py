@@ -56,6 +56,36 @@ def test_bad_terms_name_term_and_step(term, match):
         _collect(task)
 
 
+class PaidBandit(BanditEnv):
+    """The bandit with an env reward of its own: ``2.5 + arm``."""
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = super().step(action)
+        return obs, 2.5 + int(action), terminated, truncated, info
+
+
+class VectorRewardBandit(BanditEnv):
+    """The bandit with a vector reward (as MO-Gymnasium's envs return)."""
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = super().step(action)
+        return obs, np.array([1.0, 2.0]), terminated, truncated, info
+
+
+def test_an_env_reward_term_reads_the_env_reward():
+    import morse
+
+    task = bandit_task(
+        make_env=PaidBandit, terms={"a": lambda o, a, n, i: 0.0, "env": morse.ENV_REWARD}, oracle=None
+    )
+    batch, _ = _collect(task)
+    # action 0 everywhere: the env pays 2.5, and the term is that reward, not an info key
+    assert batch.rewards[..., 2].eq(2.5).all()
+    vector = bandit_task(make_env=VectorRewardBandit, terms={"env": morse.ENV_REWARD}, oracle=None)
+    with pytest.raises(TaskError, match=r"term 'env' returned a non-scalar"):
+        _collect(vector)
+
+
 def test_success_raising_names_episode():
     def boom(ep):
         raise RuntimeError("nope")
@@ -119,6 +149,17 @@ def test_registry_and_file_specs(tmp_path):
         make_task(f"{f}:missing")
     with pytest.raises(TaskError, match=r"does not exist"):
         make_task(f"{tmp_path / 'nope.py'}:build")
+
+
+def test_a_file_spec_is_kept_with_its_absolute_path(tmp_path, monkeypatch):
+    from morse.tasks.registry import portable_spec
+
+    (tmp_path / "mytask.py").write_text("def build():\n    pass\n")
+    monkeypatch.chdir(tmp_path)
+    assert portable_spec("mytask.py:build") == f"{tmp_path.resolve() / 'mytask.py'}:build"
+    assert portable_spec("cartpole-mo") == "cartpole-mo"  # names and prefixes stay as given
+    assert portable_spec("mjlab:Mjlab-Velocity-Flat-Unitree-Go1") == "mjlab:Mjlab-Velocity-Flat-Unitree-Go1"
+    assert portable_spec("absent.py:build") == "absent.py:build"  # make_task names the missing file
 
 
 def test_shipped_tasks_resolve_lazily_and_a_missing_extra_names_task_module_and_extra(monkeypatch):

@@ -228,3 +228,17 @@ def test_load_weights_errors_name_the_file(run_dir, tmp_path):
     task.terms = {"forward": task.terms["forward"]}
     with pytest.raises(ValueError, match=r"names \['task', 'forward', 'ctrl'\]; task 'pointmass' has"):
         morse.load_weights(good, task)
+
+
+def test_a_run_of_a_relative_file_spec_exports_from_another_directory(tmp_path, monkeypatch):
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copy(Path(SPEC.split(":")[0]), work / "mytask.py")
+    monkeypatch.chdir(work)
+    argv = ["train", "mytask.py:pointmass_task", "--method", "constant", "--steps", str(16 * 40)]
+    assert main([*argv, "--out", str(tmp_path / "r"), "--no-progress", "--set", "eval_episodes=0"]) == 0
+    config = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert config["task"] == f"{(work / 'mytask.py').resolve()}:pointmass_task"
+    monkeypatch.chdir(tmp_path)  # the relative spec no longer resolves from here; the kept one does
+    assert main(["export", str(tmp_path / "r"), "--out", str(tmp_path / "w.json")]) == 0
+    assert set(morse.load_weights(tmp_path / "w.json")) == {"task", "forward", "ctrl"}

@@ -129,11 +129,12 @@ class GymVecEnv(VecEnv):
         final, terms = [], []
         flags = np.zeros((3, n), dtype=bool)  # terminated, truncated, success
         length, term_sums = np.zeros(n, dtype=np.int64), np.zeros((n, k1), dtype=np.float64)
-        for i, (nxt, _, terminated, truncated, info) in enumerate(results):
+        for i, (nxt, reward, terminated, truncated, info) in enumerate(results):
             nxt = self.check_obs(nxt, i, where)
             final.append(nxt)
             tr = self.traces[i]
-            terms.append([0.0] * k1 if tr is None else self._record(i, tr, a_env[i], nxt, info, where))
+            values = None if tr is None else self._record(i, tr, a_env[i], nxt, info, where, reward)
+            terms.append([0.0] * k1 if values is None else values)
             if terminated or truncated:
                 flags[0, i], flags[1, i] = bool(terminated), bool(truncated) and not terminated
                 if tr is not None:
@@ -152,13 +153,14 @@ class GymVecEnv(VecEnv):
         )  # fmt: skip
 
     def _record(
-        self, i: int, tr: EpisodeTrace, act: Any, nxt: np.ndarray, info: dict, where: str
+        self, i: int, tr: EpisodeTrace, act: Any, nxt: np.ndarray, info: dict, where: str, reward: Any
     ) -> list[float]:
-        """Env ``i``'s step into its trace; returns its term values (float64, in term order)."""
+        """Env ``i``'s step into its trace (``reward``: the env's own); returns its term values (float64,
+        in term order)."""
         at = f"env {i}, {where}, episode {self.episodes_done}"
         values = []
         for name in self.term_names:
-            v = evaluate_term(name, self.task.terms[name], self.obs[i], act, nxt, info, at)
+            v = evaluate_term(name, self.task.terms[name], self.obs[i], act, nxt, info, at, reward)
             values.append(v)
             tr.terms[name].append(v)
         tr.obs.append(self.obs[i])

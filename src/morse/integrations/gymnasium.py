@@ -141,7 +141,7 @@ class ShapedReward(gym.Wrapper):
         reward = 0.0
         w_obs = None if self._at is None else np.asarray(self._at(self._obs), dtype=np.float64)  # [K]
         for j, (name, spec, w) in enumerate(self._term_weights):
-            v = evaluate_term(name, spec, self._obs, act, nxt_flat, info, where)
+            v = evaluate_term(name, spec, self._obs, act, nxt_flat, info, where, env_reward)
             terms[name] = v
             self._trace_terms[name].append(v)
             reward += (w if w_obs is None else float(w_obs[j + 1])) * v

@@ -2,10 +2,11 @@
 own batched env implements, and the task registry."""
 
 from morse.tasks.registry import make_task, register, registered
-from morse.tasks.task import Episode, Task, TaskError
+from morse.tasks.task import ENV_REWARD, Episode, Task, TaskError
 from morse.tasks.vec_env import EpisodeSums, VecEnv, VecStep
 
 __all__ = [
+    "ENV_REWARD",
     "Episode",
     "EpisodeSums",
     "Task",

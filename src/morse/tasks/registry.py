@@ -89,6 +89,24 @@ def _builtin_factory(name: str) -> Callable[..., Task]:
     return functools.partial(factory, **fixed) if fixed else factory
 
 
+def _file_spec(spec: str) -> tuple[Path, str] | None:
+    """``(file, function)`` of a ``file.py:function`` spec, else None."""
+    if ":" in spec and spec.split(":", 1)[0].endswith(".py"):
+        path, fn_name = spec.split(":", 1)
+        return Path(path), fn_name
+    return None
+
+
+def portable_spec(spec: str) -> str:
+    """``spec`` as a run's ``config.json`` keeps it, so that ``--resume`` and ``morse export`` rebuild the
+    task from any working directory: a ``file.py:function`` spec whose file exists gets the file's absolute
+    path; every other spec is returned unchanged."""
+    parsed = _file_spec(spec)
+    if parsed is None or not parsed[0].is_file():
+        return spec
+    return f"{parsed[0].resolve()}:{parsed[1]}"
+
+
 def make_task(spec: str | Task, **kwargs: Any) -> Task:
     """Resolve a task.
 
@@ -107,9 +125,8 @@ def make_task(spec: str | Task, **kwargs: Any) -> Task:
         task = _REGISTRY[spec](**kwargs)
     elif spec in _BUILTIN:
         task = _builtin_factory(spec)(**kwargs)
-    elif ":" in spec and spec.split(":", 1)[0].endswith(".py"):
-        path, fn_name = spec.split(":", 1)
-        file = Path(path)
+    elif (parsed := _file_spec(spec)) is not None:
+        file, fn_name = parsed
         if not file.is_file():
             raise TaskError(f"task file {file} does not exist")
         mod_spec = importlib.util.spec_from_file_location(f"morse_user_task_{file.stem}", file)

@@ -20,6 +20,11 @@ if TYPE_CHECKING:
 TermFn = Callable[[np.ndarray, Any, np.ndarray, dict], float]
 TermSpec = TermFn | str
 
+#: A term spec that reads the env's own reward of the step (the second value of ``env.step``), e.g.
+#: ``terms={"env": morse.ENV_REWARD, ...}``; :class:`~morse.integrations.gymnasium.ShapedReward` reports the
+#: same value under this key of its ``info``.
+ENV_REWARD = "morse_env_reward"
+
 
 class TaskError(ValueError):
     """A task definition or a value it produced is invalid; the message names the culprit."""
@@ -218,17 +223,27 @@ class Task:
 
 
 def evaluate_term(
-    name: str, spec: TermSpec, obs: np.ndarray, action: Any, next_obs: np.ndarray, info: dict, where: str
+    name: str,
+    spec: TermSpec,
+    obs: np.ndarray,
+    action: Any,
+    next_obs: np.ndarray,
+    info: dict,
+    where: str,
+    env_reward: Any = None,
 ) -> float:
     """Value of one heuristic term at one step, validated.
 
     Args:
         where: Location for error messages, e.g. ``"env 3, step 41, episode 7"``.
+        env_reward: The env's own reward of the step: the value of a term whose spec is :data:`ENV_REWARD`.
 
     Raises:
         TaskError: Missing info key, a term that raises, or a value that is not a finite scalar.
     """
-    if isinstance(spec, str):
+    if spec == ENV_REWARD and env_reward is not None:
+        raw = env_reward
+    elif isinstance(spec, str):
         if spec not in info:
             raise TaskError(f"term {name!r}: info key {spec!r} missing at {where}; info has {sorted(info)}")
         raw = info[spec]

@@ -11,7 +11,7 @@ from typing import Any
 
 import torch
 
-from morse.tasks.registry import make_task
+from morse.tasks.registry import make_task, portable_spec
 from morse.tasks.task import Task
 from morse.trainer.config import TrainConfig
 from morse.trainer.run_dir import RunDir
@@ -290,7 +290,7 @@ def train(
     if total_steps is not None:
         kw["total_steps"] = total_steps
     cfg = TrainConfig(
-        task=task if isinstance(task, str) else task_obj.name,
+        task=portable_spec(task) if isinstance(task, str) else task_obj.name,
         task_kwargs=task_kwargs,
         method=method,
         seed=seed,

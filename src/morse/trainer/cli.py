@@ -49,7 +49,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, Any, str, b
     Raises:
         ValueError: Neither a SPEC nor ``--resume``; invalid settings (named by :class:`TrainConfig`).
     """
-    from morse.tasks.registry import make_task
+    from morse.tasks.registry import make_task, portable_spec
 
     if args.resume:
         cfg_dict = RunDir(args.resume).read_config()
@@ -64,7 +64,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, Any, str, b
         kw["algo"] = "ppo" if args.algo == "rsl-rl" else args.algo
     if args.steps:
         kw["total_steps"] = args.steps
-    cfg = TrainConfig(task=args.spec, task_kwargs=task_kwargs, method=args.method, seed=args.seed, **kw)
+    spec = portable_spec(args.spec)
+    cfg = TrainConfig(task=spec, task_kwargs=task_kwargs, method=args.method, seed=args.seed, **kw)
     tag = "-rsl-rl" if args.algo == "rsl-rl" else ""
     out = args.out or str(Path("runs") / f"{task.name}-{args.method}{tag}-s{args.seed}")
     return cfg, task, out, False
