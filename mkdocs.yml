@@ -89,6 +89,7 @@ nav:
           - results/isaac_headline_3762847: results/files/isaac-headline-3762847.md
           - results/isaac_headline_dbe9bc5: results/files/isaac-headline-dbe9bc5.md
           - results/headline/hopper: results/files/headline-hopper.md
+          - results/headline/walker2d: results/files/headline-walker2d.md
           - results/mujoco_optuna_hard: results/files/mujoco-optuna-hard.md
           - results/mujoco_pbt: results/files/mujoco-pbt.md
           - results/adam_step_hopper: results/files/adam-step-hopper.md
