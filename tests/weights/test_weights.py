@@ -36,7 +36,7 @@ def test_weights_are_differentiable_in_coef_and_network():
 def test_the_relative_correction_scales_each_weight_by_a_state_dependent_factor():
     c = np.array([0.3, -0.005, 0.0])
     w = RewardWeights(c, (-1.0, 1.0), obs_dim=2, state_dependent=True, relative=True)
-    x = torch.randn(6, 2)
+    x = 3.0 * torch.randn(6, 2)
     torch.testing.assert_close(w(x), torch.as_tensor(c, dtype=torch.float32).expand(6, 3))  # fresh: c
     with torch.no_grad():
         w.delta[-1].weight.fill_(0.01)
