@@ -94,6 +94,7 @@ nav:
           - results/mujoco_pbt: results/files/mujoco-pbt.md
           - results/adam_step_hopper: results/files/adam-step-hopper.md
           - results/samplers_rl/hopper: results/files/samplers-rl-hopper.md
+          - results/samplers_rl/quadcopter: results/files/samplers-rl-quadcopter.md
           - results/headline_afd6b0a/halfcheetah: results/files/headline-halfcheetah-afd6b0a.md
           - results/tuning/halfcheetah_window: results/files/tuning-halfcheetah-window.md
           - results/tuning/halfcheetah_min_try: results/files/tuning-halfcheetah-min-try.md
