@@ -69,10 +69,20 @@ def test_cli_writes_results_and_table(tmp_path):
     assert main(argv) == 0
 
 
-def test_comparison_keeps_budgets_apart():
+def test_comparison_lists_the_other_budgets_that_the_paired_tables_leave_out():
     from morse.benchmarks.sweep_report import LABEL, _comparison
 
-    data = {"target": 0.8, "runs": [{"env": "hopper", "level": "hard", "steps_to_target": 300}]}
+    def sweep(steps):
+        return {
+            "key": "hopper/hard/s0",
+            "env": "hopper",
+            "level": "hard",
+            "seed": 0,
+            "steps_to_target": 300,
+            "cumulative_env_steps": [steps // 2, steps],
+            "best_success": 1.0,
+            "trials": [{"curve": [[steps // 2, 0.5]]}, {"curve": [[steps // 2, 0.9]]}],
+        }
 
     def row(seed, steps, curve):
         return {
@@ -96,11 +106,16 @@ def test_comparison_keeps_budgets_apart():
             "curve": [[1, 1.0]],
         },
     ]
-    lines = _comparison(data, others)
-    assert f"| hopper | hard | {LABEL} | 1/1 | 300 |" in lines
+    # One sweep budget (2.0M): the runs at it are paired elsewhere; the 1.0M run is listed here.
+    lines = _comparison({"target": 0.8, "runs": [sweep(2_000_000)]}, others)
     assert "| hopper | hard | MORSE, 1.0M steps | 0/1 | - |" in lines
+    assert not any("2.0M" in line or LABEL in line or "halfcheetah" in line for line in lines)
+    # Every other run at the sweeps' budget: nothing left to list.
+    assert _comparison({"target": 0.8, "runs": [sweep(1_000_000)]}, others[:1]) == []
+    # Sweeps of two budgets are not paired: every group is listed, the sweeps' too.
+    lines = _comparison({"target": 0.8, "runs": [sweep(2_000_000), sweep(1_000_000)]}, others)
+    assert f"| hopper | hard | {LABEL} | 2/2 | 300, 300 |" in lines
     assert "| hopper | hard | MORSE, 2.0M steps | 1/1 | 1,500,000 |" in lines
-    assert not any("halfcheetah" in line for line in lines)
 
 
 def test_a_sweep_of_other_code_is_not_resumed(tmp_path):

@@ -80,31 +80,42 @@ def as_run(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]:
-    """Rows ``method | runs reaching the target | env steps of each run, by seed`` per env and level."""
+    """Rows ``method | runs reaching the target | env steps of each run, by seed`` per env and level, for the
+    runs of ``others`` at budgets other than the sweeps' (those at the sweeps' budget, and the sweeps
+    themselves, are in :func:`paired_sections`' tables). With sweeps of several budgets nothing is paired,
+    so every group is listed here, the sweeps included."""
     target = data["target"]
-    lines = [
-        "",
-        f"Env steps to {target:.0%} training success, each way (a run that never got there counts as "
-        "not reached):",
-        "",
-        "| env | level | method | reached | env steps (each run) |",
-        "|---|---|---|---|---|",
-    ]
+    budgets = {budget_label("MORSE", as_run(r)["env_steps"]).removeprefix("MORSE") for r in data["runs"]}
+    paired_at = next(iter(budgets)) if len(budgets) == 1 else None
+    rows: list[str] = []
     for env, level in sorted({(r["env"], r["level"]) for r in data["runs"]}):
-        groups: dict[str, list[int | None]] = {
-            LABEL: [r["steps_to_target"] for r in data["runs"] if (r["env"], r["level"]) == (env, level)]
-        }
+        groups: dict[str, list[int | None]] = {}
+        if paired_at is None:
+            groups[LABEL] = [
+                r["steps_to_target"] for r in data["runs"] if (r["env"], r["level"]) == (env, level)
+            ]
         for r in sorted(
             others, key=lambda r: (str(r.get("method")), r.get("env_steps", 0), r.get("seed", 0))
         ):
             if (r.get("env"), r.get("level")) == (env, level) and "curve" in r:
                 name = budget_label(r["method"], r.get("env_steps", r["curve"][-1][0]))
-                groups.setdefault(name, []).append(first_crossing([r["curve"]], target))
+                if paired_at is None or not name.endswith(paired_at):
+                    groups.setdefault(name, []).append(first_crossing([r["curve"]], target))
         for method, hits in groups.items():
             shown = ", ".join(f"{h:,}" if h is not None else "-" for h in hits)
             n_hit = sum(h is not None for h in hits)
-            lines.append(f"| {env} | {level} | {method} | {n_hit}/{len(hits)} | {shown} |")
-    return lines
+            rows.append(f"| {env} | {level} | {method} | {n_hit}/{len(hits)} | {shown} |")
+    if not rows:
+        return []
+    return [
+        "",
+        f"Env steps to {target:.0%} training success of the runs at other budgets than the sweeps' (not "
+        "paired; a run that never got there counts as not reached):",
+        "",
+        "| env | level | method | reached | env steps (each run) |",
+        "|---|---|---|---|---|",
+        *rows,
+    ]
 
 
 def comparable_runs(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
