@@ -1,10 +1,11 @@
-"""Provenance of results files: the commit, dirty only when code (not results) changed."""
+"""Results files: the commit (dirty only when code, not results, changed); JSON compact or indented."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 
-from morse.utils.io import git_commit
+from morse.utils.io import atomic_write_json, git_commit
 
 
 def _git(root, *args: str) -> str:
@@ -28,3 +29,14 @@ def test_dirty_means_code_changed_not_results(tmp_path):
 
 def test_outside_a_checkout_gives_the_default(tmp_path):
     assert git_commit("n/a", root=tmp_path) == "n/a"
+
+
+def test_compact_json_is_one_line_without_separator_spaces(tmp_path):
+    obj = {"runs": [{"curve": [[1200, 0.5, None]], "key": "a/b"}]}
+    atomic_write_json(tmp_path / "c.json", obj, indent=None)
+    text = (tmp_path / "c.json").read_text()
+    assert text == '{"runs":[{"curve":[[1200,0.5,null]],"key":"a/b"}]}\n' and json.loads(text) == obj
+    atomic_write_json(tmp_path / "i.json", obj)
+    assert (
+        json.loads((tmp_path / "i.json").read_text()) == obj and "\n  " in (tmp_path / "i.json").read_text()
+    )

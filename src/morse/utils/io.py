@@ -35,8 +35,10 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def atomic_write_json(path: str | Path, obj: Any, indent: int | None = 2) -> None:
-    """Write ``obj`` as JSON atomically; ``indent=None`` writes one compact line (large results files)."""
-    atomic_write_text(path, json.dumps(obj, indent=indent, sort_keys=False) + "\n")
+    """Write ``obj`` as JSON atomically; ``indent=None`` writes one compact line, no spaces after the
+    separators (large results files)."""
+    separators = (",", ":") if indent is None else None
+    atomic_write_text(path, json.dumps(obj, indent=indent, separators=separators, sort_keys=False) + "\n")
 
 
 def read_json(path: str | Path) -> Any:
