@@ -85,8 +85,7 @@ def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]
     themselves, are in :func:`paired_sections`' tables). With sweeps of several budgets nothing is paired,
     so every group is listed here, the sweeps included."""
     target = data["target"]
-    budgets = {budget_label("MORSE", as_run(r)["env_steps"]).removeprefix("MORSE") for r in data["runs"]}
-    paired_at = next(iter(budgets)) if len(budgets) == 1 else None
+    paired_at = sweep_budget([as_run(r) for r in data["runs"]])
     rows: list[str] = []
     for env, level in sorted({(r["env"], r["level"]) for r in data["runs"]}):
         groups: dict[str, list[int | None]] = {}
@@ -118,6 +117,13 @@ def _comparison(data: dict[str, Any], others: list[dict[str, Any]]) -> list[str]
     ]
 
 
+def sweep_budget(runs: Sequence[dict[str, Any]]) -> str | None:
+    """The label suffix (``", 2.0M steps"``) of the one env-step budget of the sweep runs ``runs``, at which
+    they are paired; None when they have several."""
+    budgets = {budget_label("", r["env_steps"]) for r in runs}
+    return next(iter(budgets)) if len(budgets) == 1 else None
+
+
 def comparable_runs(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Rows of experiment, TPE-sweep and PBT-sweep results files as run rows labelled ``"method, N.NM
     steps"`` (one method is compared with another at one budget), for the paired reports."""
@@ -139,11 +145,11 @@ def paired_sections(
     """Env steps to ``target`` and final success of every method at the budget of the sweeps ``runs`` (on
     their env and level; the runs of ``others`` at other budgets are left out), each paired by seed with
     MORSE at that budget (when ``others`` has such MORSE runs)."""
-    budgets = sorted({budget_label("MORSE", r["env_steps"]) for r in runs})
-    if len(budgets) != 1:
+    at = sweep_budget(runs)  # ", 2.0M steps"
+    if at is None:
+        budgets = sorted({budget_label("MORSE", r["env_steps"]) for r in runs})
         return ["", f"Sweeps of several budgets ({', '.join(budgets)}): no comparison at equal env steps."]
-    reference = budgets[0]
-    at = reference.removeprefix("MORSE")  # ", 2.0M steps"
+    reference = f"MORSE{at}"
     cells = {(r["env"], r["level"]) for r in runs}
     all_runs = [
         r

@@ -133,8 +133,10 @@ class GymVecEnv(VecEnv):
             nxt = self.check_obs(nxt, i, where)
             final.append(nxt)
             tr = self.traces[i]
-            values = None if tr is None else self._record(i, tr, a_env[i], nxt, info, where, reward)
-            terms.append([0.0] * k1 if values is None else values)
+            if tr is None:
+                terms.append([0.0] * k1)
+            else:
+                terms.append(self._record(i, tr, a_env[i], nxt, info, where, reward))
             if terminated or truncated:
                 flags[0, i], flags[1, i] = bool(terminated), bool(truncated) and not terminated
                 if tr is not None:
